@@ -1,0 +1,64 @@
+"""Controllers on one interface (:class:`trajopt.simulate.Controller`).
+
+Every controller returns body-frame inputs only; the simulator owns the plant. Per-step ``info``
+keys shared by all optimisation-based controllers: ``status`` ("optimal" on success, else the
+solver's own word), ``iterations``, ``solver_time`` (s, inside the solver) and ``objective``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from trajopt.controllers.gradient import BearingGradient
+
+__all__ = [
+    "BearingGradient",
+    "ConvexMPC",
+    "GreedyRelaxation",
+    "IpoptMPC",
+    "LQRBaseline",
+    "CONTROLLERS",
+    "make_controller",
+]
+
+#: Command-line names of the controllers.
+CONTROLLERS = ("greedy", "mpc", "ipopt", "gradient", "lqr")
+
+
+def __getattr__(name: str) -> Any:
+    # heavy solver stacks (cvxpy, casadi, control) load only when a controller needs them
+    if name in ("ConvexMPC", "GreedyRelaxation"):
+        from trajopt.controllers import convex
+
+        return getattr(convex, name)
+    if name == "IpoptMPC":
+        from trajopt.controllers.ipopt import IpoptMPC
+
+        return IpoptMPC
+    if name == "LQRBaseline":
+        from trajopt.controllers.lqr import LQRBaseline
+
+        return LQRBaseline
+    raise AttributeError(f"module 'trajopt.controllers' has no attribute {name!r}")
+
+
+def make_controller(name: str, horizon: int | None = None, **options: Any):
+    """A controller by its command-line name; ``horizon`` applies to ``mpc`` and ``ipopt``."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
+    if horizon is not None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if name not in ("mpc", "ipopt"):
+            raise ValueError(f"controller '{name}' takes no horizon")
+        options["horizon"] = horizon
+    cls = {
+        "greedy": "GreedyRelaxation",
+        "mpc": "ConvexMPC",
+        "ipopt": "IpoptMPC",
+        "gradient": "BearingGradient",
+        "lqr": "LQRBaseline",
+    }[name]
+    import trajopt.controllers as mod
+
+    return getattr(mod, cls)(**options)

@@ -1,0 +1,246 @@
+"""Body-frame bearings and SE(3) bearing rigidity (paper Section II-C, eqs. (2)-(7)).
+
+Agents are indexed ``0 .. n-1``; a directed edge ``(i, j)`` means agent i measures agent j, in
+its own body frame, with the paper's sign (eq. (2)):
+
+    b_ij = R_i^T (p_i - p_j) / |p_i - p_j| = R_i^T g_ij.
+
+(Most of the bearing literature uses ``p_j - p_i``; ranks and rigidity are the same.)
+
+The rigidity matrix is the Jacobian of the stacked bearings (eq. (5)) with columns
+``[dp_0, ..., dp_{n-1}, dtheta_0, ..., dtheta_{n-1}]`` and rotations perturbed in the body frame,
+``R_i <- R_i exp(hat(dtheta_i))``:
+
+    d b_ij / d p_i = d_ij R_i^T P(g_ij),   d b_ij / d p_j = -d_ij R_i^T P(g_ij),
+    d b_ij / d theta_i = hat(b_ij),
+
+with ``P(g) = I - g g^T`` and ``d_ij = 1 / |p_i - p_j|``. (The paper prints the rotation block
+as ``-R_i^T hat(pbar_ij)``, a world-frame perturbation; ``hat(b_ij) = R_i^T hat(g_ij) R_i`` is the
+same block in body coordinates.) The trivial motions are 3 translations, 1 scaling and 3
+coordinated rotations, so a framework is infinitesimally bearing rigid iff the rank is ``6n - 7``
+(Michieletto, Cenedese and Franchi, CDC 2016).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.lie import hat
+
+Array = NDArray[np.float64]
+Edges = NDArray[np.int_]
+
+
+def as_edges(edges: ArrayLike) -> Edges:
+    """Edges as an int array of shape ``(m, 2)``."""
+    e = np.asarray(edges)
+    if e.size == 0:
+        return np.zeros((0, 2), dtype=int)
+    if e.ndim != 2 or e.shape[1] != 2:
+        raise ValueError(f"edges must have shape (m, 2), got {e.shape}")
+    if not np.issubdtype(e.dtype, np.integer):
+        if not np.all(np.equal(np.mod(e, 1), 0)):
+            raise ValueError("edges must hold integer agent indices")
+        e = e.astype(int)
+    return e.astype(int)
+
+
+def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, Array]:
+    """World-frame unit vectors ``g_ij = (p_i - p_j) / |p_i - p_j|`` and distances ``|p_i - p_j|``.
+
+    Parameters
+    ----------
+    positions : array_like, shape (..., n, 3)
+    edges : array_like, shape (m, 2)
+
+    Returns
+    -------
+    g : ndarray, shape (..., m, 3)
+    dist : ndarray, shape (..., m)
+    """
+    p = np.asarray(positions, dtype=float)
+    e = as_edges(edges)
+    diff = p[..., e[:, 0], :] - p[..., e[:, 1], :]
+    dist = np.linalg.norm(diff, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = diff / dist[..., None]
+    return g, dist
+
+
+def bearings(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
+    """Body-frame bearings ``b_ij = R_i^T (p_i - p_j)/|p_i - p_j|`` (eq. (2)).
+
+    Stacking the rows gives the bearing rigidity function ``b_G`` (eqs. (3)-(4)).
+
+    Parameters
+    ----------
+    positions : array_like, shape (..., n, 3)
+    rotations : array_like, shape (..., n, 3, 3)
+    edges : array_like, shape (m, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., m, 3)
+    """
+    e = as_edges(edges)
+    g, _ = relative_directions(positions, e)
+    R = np.asarray(rotations, dtype=float)
+    return np.einsum("...mba,...mb->...ma", R[..., e[:, 0], :, :], g)
+
+
+def rigidity_function(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
+    """Stacked bearing rigidity function ``b_G(chi)`` (eq. (3)), shape ``(..., 3m)``."""
+    b = bearings(positions, rotations, edges)
+    return b.reshape(b.shape[:-2] + (-1,))
+
+
+def bearing_error(
+    positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike, desired: ArrayLike
+) -> Array:
+    """Bearing potential ``phi = 1/2 sum_ij |b*_ij - b_ij|^2`` (eqs. (6)-(7)).
+
+    Parameters
+    ----------
+    positions : array_like, shape (..., n, 3)
+    rotations : array_like, shape (..., n, 3, 3)
+    edges : array_like, shape (m, 2)
+    desired : array_like, shape (m, 3)
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    diff = np.asarray(desired, dtype=float) - bearings(positions, rotations, edges)
+    return 0.5 * np.sum(diff * diff, axis=(-2, -1))
+
+
+def rigidity_matrix(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
+    """SE(3) bearing rigidity matrix ``B_G = d b_G / d chi`` (eq. (5)), analytic, ``(3m, 6n)``.
+
+    Columns ``[dp_0..dp_{n-1}, dtheta_0..dtheta_{n-1}]``; rotations perturbed in the body frame.
+    """
+    p = np.asarray(positions, dtype=float)
+    R = np.asarray(rotations, dtype=float)
+    e = as_edges(edges)
+    n = p.shape[0]
+    m = len(e)
+    g, dist = relative_directions(p, e)
+    b = bearings(p, R, e)
+    B = np.zeros((3 * m, 6 * n))
+    for k, (i, j) in enumerate(e):
+        proj = np.eye(3) - np.outer(g[k], g[k])
+        block = R[i].T @ proj / dist[k]
+        B[3 * k : 3 * k + 3, 3 * i : 3 * i + 3] += block
+        B[3 * k : 3 * k + 3, 3 * j : 3 * j + 3] -= block
+        B[3 * k : 3 * k + 3, 3 * n + 3 * i : 3 * n + 3 * i + 3] = hat(b[k])
+    return B
+
+
+def trivial_motions(positions: ArrayLike, rotations: ArrayLike) -> Array:
+    """Basis ``(6n, 7)`` of the trivial motions: 3 translations, scaling, 3 coordinated rotations.
+
+    A coordinated rotation about world axis ``a`` moves ``p_i`` by ``a x (p_i - c)`` (c the
+    centroid) and turns every body by the same world rotation, i.e. ``dtheta_i = R_i^T a`` in the
+    body frame. Columns are orthonormalised.
+    """
+    p = np.asarray(positions, dtype=float)
+    R = np.asarray(rotations, dtype=float)
+    n = p.shape[0]
+    c = p.mean(axis=0)
+    cols = []
+    for k in range(3):
+        t = np.zeros((n, 6))
+        t[:, k] = 1.0
+        cols.append(t)
+    s = np.zeros((n, 6))
+    s[:, :3] = p - c
+    cols.append(s)
+    for k in range(3):
+        a = np.eye(3)[k]
+        r = np.zeros((n, 6))
+        r[:, :3] = np.cross(a, p - c)
+        r[:, 3:] = np.einsum("nba,b->na", R, a)
+        cols.append(r)
+    # reorder each column from per-agent (p_i, theta_i) rows to [p_0..p_{n-1}, theta_0..]
+    T = np.stack([np.concatenate([col[:, :3].ravel(), col[:, 3:].ravel()]) for col in cols], 1)
+    q, _ = np.linalg.qr(T)
+    return q
+
+
+@dataclass(frozen=True)
+class RigidityReport:
+    """Infinitesimal bearing rigidity of a framework (Definition 1, eq. (5)).
+
+    Attributes
+    ----------
+    rank : numerical rank of the rigidity matrix.
+    required : ``6n - 7``.
+    deficit : ``required - rank`` (0 iff rigid).
+    rigid : whether ``rank == required``.
+    underdetermined_agents : agents with fewer than two non-parallel measured bearings (a
+        necessary condition for rigidity fails there).
+    singular_values : all singular values, descending.
+    tol : the rank threshold used.
+    """
+
+    rank: int
+    required: int
+    deficit: int
+    rigid: bool
+    underdetermined_agents: tuple[int, ...]
+    singular_values: Array
+    tol: float
+
+    def summary(self) -> str:
+        verdict = "infinitesimally bearing rigid" if self.rigid else "NOT bearing rigid"
+        s = f"rank {self.rank} of {self.required} needed (deficit {self.deficit}): {verdict}"
+        if self.underdetermined_agents:
+            s += "; agents with < 2 non-parallel bearings: " + ", ".join(
+                str(a) for a in self.underdetermined_agents
+            )
+        return s
+
+
+def rigidity_report(
+    positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike, rtol: float = 1e-9
+) -> RigidityReport:
+    """Rank of the rigidity matrix against ``6n - 7`` and the agents that lack bearings.
+
+    Parameters
+    ----------
+    rtol : float
+        Singular values below ``rtol * sigma_max`` count as zero.
+    """
+    p = np.asarray(positions, dtype=float)
+    e = as_edges(edges)
+    n = p.shape[0]
+    B = rigidity_matrix(p, rotations, e)
+    sv = np.linalg.svd(B, compute_uv=False) if B.size else np.zeros(0)
+    tol = float(rtol * sv[0]) if sv.size else 0.0
+    rank = int(np.sum(sv > tol)) if sv.size else 0
+    required = 6 * n - 7
+    g, _ = relative_directions(p, e)
+    lacking = []
+    for i in range(n):
+        gi = g[e[:, 0] == i]
+        if len(gi) < 2 or np.linalg.matrix_rank(gi, tol=1e-9) < 2:
+            lacking.append(i)
+    return RigidityReport(
+        rank=rank,
+        required=required,
+        deficit=required - rank,
+        rigid=rank == required,
+        underdetermined_agents=tuple(lacking),
+        singular_values=sv,
+        tol=tol,
+    )
+
+
+def is_infinitesimally_rigid(
+    positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike, rtol: float = 1e-9
+) -> bool:
+    """Whether the rigidity matrix has rank ``6n - 7`` (tolerance relative to ``sigma_max``)."""
+    return rigidity_report(positions, rotations, edges, rtol).rigid

@@ -1,0 +1,546 @@
+"""Scenarios: who measures whom, the desired bearings, the initial state and the tuning.
+
+A :class:`Scenario` is validated on construction (so ``dataclasses.replace`` re-validates) and
+round-trips through TOML (:func:`load`, :meth:`Scenario.save`). Built-ins reproduce the paper's
+simulation (Section V) with every choice the paper leaves out written down here and in
+``docs/formulation.md``.
+
+Agent indices are 0-based in the API and in error messages; figures label agents 1..n as the
+paper does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.formation import as_edges, bearings, relative_directions, rigidity_report
+from trajopt.lie import random_rotation
+
+Array = NDArray[np.float64]
+
+#: Tolerance on ``|R^T R - I|_F`` and ``|det R - 1|`` for a matrix to count as a rotation.
+SO3_TOL = 1e-6
+#: Tolerance on ``| |b| - 1 |`` for a desired bearing.
+UNIT_TOL = 1e-6
+#: Default input weights ``W1 = W2 = DEFAULT_WEIGHT * I`` (eq. (17)); the paper gives none. With
+#: ``eps = 0.1`` a weight of 1 makes a one-step law move by ``eps * gradient`` only (thousands of
+#: steps to converge); 0.01 balances one step's progress against its energy.
+DEFAULT_WEIGHT = 0.01
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario data; the message names the item at fault."""
+
+
+class NonRigidWarning(UserWarning):
+    """The desired formation is not infinitesimally bearing rigid: the target is not unique."""
+
+
+def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{name}: expected numbers of shape {_fmt(shape)} ({exc})") from None
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        raise ScenarioError(f"{name}: expected shape {_fmt(shape)}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ScenarioError(f"{name}: non-finite value at index {tuple(int(x) for x in bad)}")
+    return a
+
+
+def _fmt(shape: tuple[int | None, ...]) -> str:
+    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+
+
+def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
+    """Raise naming ``agent K`` when ``R[K]`` is not in SO(3) within ``tol``."""
+    for k, Rk in enumerate(R):
+        orth = float(np.linalg.norm(Rk.T @ Rk - np.eye(3)))
+        det = float(np.linalg.det(Rk))
+        if orth > tol or abs(det - 1.0) > tol:
+            kind = "a reflection" if det < 0 else "not a rotation"
+            raise ScenarioError(
+                f"{name}: agent {k} is {kind} (|R^T R - I| = {orth:.3g}, det = {det:.6g}; "
+                f"tolerance {tol:g})"
+            )
+
+
+def check_spd(name: str, W: Array) -> None:
+    """Raise unless ``W`` is symmetric positive definite."""
+    if not np.allclose(W, W.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(W).max()))):
+        raise ScenarioError(f"{name}: weight matrix is not symmetric")
+    eig = np.linalg.eigvalsh(0.5 * (W + W.T))
+    if eig[0] <= 0:
+        raise ScenarioError(
+            f"{name}: weight matrix is not positive definite (min eig {eig[0]:.3g})"
+        )
+
+
+def check_edges(edges: Any, n: int) -> NDArray[np.int_]:
+    """Edges ``(m, 2)`` of agent indices in ``0..n-1``; no self-loops, no duplicates."""
+    try:
+        e = as_edges(edges)
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"edges: {exc}") from None
+    seen: set[tuple[int, int]] = set()
+    for i, j in e:
+        i, j = int(i), int(j)
+        for a in (i, j):
+            if a < 0 or a >= n:
+                raise ScenarioError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
+        if i == j:
+            raise ScenarioError(f"edge ({i}, {j}): self-loop")
+        if (i, j) in seen:
+            raise ScenarioError(f"edge ({i}, {j}): duplicate")
+        seen.add((i, j))
+    if len(e) == 0:
+        raise ScenarioError("edges: a scenario needs at least one edge")
+    return e
+
+
+def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> None:
+    """Raise naming the edge whose two agents coincide (no bearing is defined)."""
+    _, dist = relative_directions(positions, edges)
+    scale = max(1.0, float(np.abs(positions).max()))
+    for (i, j), d in zip(edges, dist):
+        if not d > 1e-9 * scale:
+            raise ScenarioError(f"{name}: edge ({i}, {j}) joins coincident agents {i} and {j}")
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A bearing formation problem (paper Sections II-C and IV).
+
+    Attributes
+    ----------
+    edges : (m, 2) int; ``(i, j)`` means agent i measures agent j.
+    desired_bearings : (m, 3) unit vectors ``b*_ij`` in agent i's body frame.
+    positions : (n, 3) initial positions.
+    rotations : (n, 3, 3) initial attitudes, in SO(3).
+    step : sampling time ``eps`` of the discrete plant, > 0.
+    W1, W2 : (3, 3) symmetric positive definite weights of ``v`` and ``omega`` (eq. (17)).
+    v_max, omega_max : box bounds ``|v_k| <= v_max``, ``|omega_k| <= omega_max`` per component
+        (``inf`` for none).
+    steps : default number of closed-loop steps.
+    seed : seed the scenario was drawn with (``None`` if not random).
+    name : label used in reports.
+    desired_positions, desired_rotations : optional desired configuration the bearings came from
+        (used for plots; the controllers only see ``desired_bearings``).
+    """
+
+    edges: NDArray[np.int_]
+    desired_bearings: Array
+    positions: Array
+    rotations: Array
+    step: float = 0.1
+    W1: Array = field(default_factory=lambda: DEFAULT_WEIGHT * np.eye(3))
+    W2: Array = field(default_factory=lambda: DEFAULT_WEIGHT * np.eye(3))
+    v_max: float = 1.0
+    omega_max: float = 1.0
+    steps: int = 300
+    seed: int | None = None
+    name: str = "scenario"
+    desired_positions: Array | None = None
+    desired_rotations: Array | None = None
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        pos = _array("positions", self.positions, (None, 3))
+        n = pos.shape[0]
+        if n < 2:
+            raise ScenarioError(f"positions: a formation needs at least 2 agents, got {n}")
+        put(self, "positions", pos)
+        rot = _array("rotations", self.rotations, (n, 3, 3))
+        check_rotations("rotations", rot)
+        put(self, "rotations", rot)
+        e = check_edges(self.edges, n)
+        put(self, "edges", e)
+        b = _array("desired_bearings", self.desired_bearings, (len(e), 3))
+        norms = np.linalg.norm(b, axis=1)
+        for (i, j), nb in zip(e, norms):
+            if abs(nb - 1.0) > UNIT_TOL:
+                raise ScenarioError(
+                    f"desired_bearings: edge ({i}, {j}) has |b*| = {nb:.6g}, not a unit vector"
+                )
+        put(self, "desired_bearings", b)
+        check_separation("positions", pos, e)
+        for key in ("step", "v_max", "omega_max"):
+            val = getattr(self, key)
+            if isinstance(val, bool) or not isinstance(val, int | float | np.floating | np.integer):
+                raise ScenarioError(f"{key}: expected a number, got {type(val).__name__}")
+            if math.isnan(val) or val <= 0 or (key == "step" and not math.isfinite(val)):
+                raise ScenarioError(f"{key}: must be positive, got {val}")
+            put(self, key, float(val))
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int | np.integer):
+            raise ScenarioError(f"steps: expected an integer, got {type(self.steps).__name__}")
+        if self.steps < 1:
+            raise ScenarioError(f"steps: must be >= 1, got {self.steps}")
+        put(self, "steps", int(self.steps))
+        for key in ("W1", "W2"):
+            W = _array(key, getattr(self, key), (3, 3))
+            check_spd(key, W)
+            put(self, key, W)
+        if self.seed is not None and (
+            isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
+        ):
+            raise ScenarioError(f"seed: expected an integer, got {type(self.seed).__name__}")
+        if not isinstance(self.name, str):
+            raise ScenarioError(f"name: expected a string, got {type(self.name).__name__}")
+        if self.desired_positions is not None:
+            dp = _array("desired_positions", self.desired_positions, (n, 3))
+            check_separation("desired_positions", dp, e)
+            put(self, "desired_positions", dp)
+        if self.desired_rotations is not None:
+            dr = _array("desired_rotations", self.desired_rotations, (n, 3, 3))
+            check_rotations("desired_rotations", dr)
+            put(self, "desired_rotations", dr)
+
+    # ------------------------------------------------------------------ derived quantities
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return int(self.positions.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of directed edges (measured bearings)."""
+        return int(self.edges.shape[0])
+
+    def target_configuration(self) -> tuple[Array, Array] | None:
+        """The desired configuration, if known: ``(positions, rotations)``."""
+        if self.desired_positions is None:
+            return None
+        R = self.desired_rotations
+        if R is None:
+            R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
+        return self.desired_positions, R
+
+    def rigidity(self):
+        """Rigidity report of the desired configuration (or of the initial state if unknown)."""
+        target = self.target_configuration()
+        p, R = target if target is not None else (self.positions, self.rotations)
+        return rigidity_report(p, R, self.edges)
+
+    def with_initial_state(self, positions: ArrayLike, rotations: ArrayLike) -> Scenario:
+        """A copy with another initial state (re-validated)."""
+        return dataclasses.replace(self, positions=positions, rotations=rotations)
+
+    # ------------------------------------------------------------------ TOML
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python form, the schema of the TOML file."""
+        d: dict[str, Any] = {
+            "name": self.name,
+            "step": self.step,
+            "steps": self.steps,
+            "v_max": self.v_max,
+            "omega_max": self.omega_max,
+            "W1": self.W1.tolist(),
+            "W2": self.W2.tolist(),
+            "edges": self.edges.tolist(),
+            "desired_bearings": self.desired_bearings.tolist(),
+            "positions": self.positions.tolist(),
+            "rotations": self.rotations.tolist(),
+        }
+        if self.seed is not None:
+            d["seed"] = int(self.seed)
+        if self.desired_positions is not None:
+            d["desired_positions"] = self.desired_positions.tolist()
+        if self.desired_rotations is not None:
+            d["desired_rotations"] = self.desired_rotations.tolist()
+        return d
+
+    def save(self, path: str | Path) -> Path:
+        """Write the scenario as TOML (floats printed with ``repr``: the round trip is exact)."""
+        path = Path(path)
+        path.write_text(dumps_toml(self.to_dict()))
+        return path
+
+
+# ---------------------------------------------------------------------- TOML I/O
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dumps_toml(d: dict[str, Any]) -> str:
+    """Minimal TOML writer for flat tables of numbers, strings and nested arrays."""
+    lines = []
+    for k, v in d.items():
+        if isinstance(v, list) and v and isinstance(v[0], list):
+            inner = ",\n".join("  " + _toml_value(row) for row in v)
+            lines.append(f"{k} = [\n{inner},\n]")
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+_KEYS = {
+    "name": str,
+    "step": (int, float),
+    "steps": int,
+    "v_max": (int, float),
+    "omega_max": (int, float),
+    "seed": int,
+    "W1": list,
+    "W2": list,
+    "edges": list,
+    "desired_bearings": list,
+    "positions": list,
+    "rotations": list,
+    "desired_positions": list,
+    "desired_rotations": list,
+}
+_REQUIRED = ("edges", "positions", "rotations")
+
+
+def from_dict(d: dict[str, Any], source: str = "scenario") -> Scenario:
+    """Build a scenario from the TOML schema; errors name the key and ``source``.
+
+    Either ``desired_bearings`` or ``desired_positions`` (with optional ``desired_rotations``,
+    default identity) must be given.
+    """
+    if not isinstance(d, dict):
+        raise ScenarioError(f"{source}: expected a table of keys")
+    for key in d:
+        if key not in _KEYS:
+            raise ScenarioError(f"{source}: unknown key '{key}'")
+    for key, typ in _KEYS.items():
+        if key in d:
+            val = d[key]
+            if isinstance(val, bool) or not isinstance(val, typ):
+                want = typ.__name__ if isinstance(typ, type) else "number"
+                raise ScenarioError(
+                    f"{source}: key '{key}' must be {want}, got {type(val).__name__}"
+                )
+    for key in _REQUIRED:
+        if key not in d:
+            raise ScenarioError(f"{source}: missing key '{key}'")
+    kwargs = dict(d)
+    if "desired_bearings" not in kwargs:
+        if "desired_positions" not in kwargs:
+            raise ScenarioError(
+                f"{source}: give 'desired_bearings' or 'desired_positions' for the target"
+            )
+        try:
+            n = len(kwargs["positions"])
+            dp = _array("desired_positions", kwargs["desired_positions"], (n, 3))
+            dr = kwargs.get("desired_rotations")
+            dr = (
+                np.broadcast_to(np.eye(3), (n, 3, 3))
+                if dr is None
+                else _array("desired_rotations", dr, (n, 3, 3))
+            )
+            check_rotations("desired_rotations", dr)
+            e = check_edges(kwargs["edges"], n)
+            check_separation("desired_positions", dp, e)
+            kwargs["desired_bearings"] = bearings(dp, dr, e)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
+    try:
+        return Scenario(**kwargs)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def load(path: str | Path) -> Scenario:
+    """Load a scenario from a TOML file; every problem is a :class:`ScenarioError` naming it."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc})") from None
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML ({exc})") from None
+    return from_dict(d, source=str(path))
+
+
+# ---------------------------------------------------------------------- constructors
+def from_configuration(
+    edges: ArrayLike,
+    desired_positions: ArrayLike,
+    positions: ArrayLike,
+    rotations: ArrayLike,
+    desired_rotations: ArrayLike | None = None,
+    **kwargs: Any,
+) -> Scenario:
+    """Scenario whose desired bearings are read off a desired configuration (eq. (2))."""
+    dp = _array("desired_positions", desired_positions, (None, 3))
+    n = dp.shape[0]
+    dr = (
+        np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        if desired_rotations is None
+        else _array("desired_rotations", desired_rotations, (n, 3, 3))
+    )
+    e = check_edges(edges, n)
+    check_separation("desired_positions", dp, e)
+    check_rotations("desired_rotations", dr)
+    return Scenario(
+        edges=e,
+        desired_bearings=bearings(dp, dr, e),
+        positions=positions,
+        rotations=rotations,
+        desired_positions=dp,
+        desired_rotations=dr,
+        **kwargs,
+    )
+
+
+def _warn_if_not_rigid(s: Scenario) -> Scenario:
+    rep = s.rigidity()
+    if not rep.rigid:
+        warnings.warn(
+            f"scenario '{s.name}': desired formation is not infinitesimally bearing rigid: "
+            + rep.summary(),
+            NonRigidWarning,
+            stacklevel=3,
+        )
+    return s
+
+
+#: The paper's graph (Section V), paper labels 1-2, 2-3, 3-4, 1-5, 5-6, 6-7, 0-based.
+PAPER_EDGES: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6))
+#: Extra edges of :func:`paper_rigid`: every paper edge reversed plus four cross pairs (both
+#: directions), chosen greedily to maximise the smallest nonzero singular value of the rigidity
+#: matrix at the target (0.21; the 6n - 7 = 35 needed are all there).
+RIGID_EXTRA_EDGES: tuple[tuple[int, int], ...] = tuple((j, i) for i, j in PAPER_EDGES) + tuple(
+    e for pair in ((3, 6), (1, 5), (0, 3), (0, 6)) for e in (pair, pair[::-1])
+)
+#: Desired positions of the paper's 7 agents (the paper gives none): two three-agent arms leaving
+#: agent 1, out of plane so that the configuration is generic.
+PAPER_DESIRED_POSITIONS = np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.3, 0.4],
+        [2.0, -0.2, 1.0],
+        [3.0, 0.4, 0.2],
+        [0.3, 1.2, -0.8],
+        [0.8, 2.1, 0.6],
+        [1.5, 2.9, -0.4],
+    ]
+)
+#: Standard deviation of the initial position offsets from the desired positions.
+PAPER_POSITION_NOISE = 0.3
+
+
+def _paper_initial(seed: int) -> tuple[Array, Array]:
+    rng = np.random.default_rng(seed)
+    pos = PAPER_DESIRED_POSITIONS + PAPER_POSITION_NOISE * rng.standard_normal((7, 3))
+    return pos, random_rotation(rng, 7)
+
+
+def paper(seed: int = 0, **kwargs: Any) -> Scenario:
+    """The paper's simulation example (Section V): 7 agents, 6 edges, random initial attitudes.
+
+    Choices the paper leaves out: desired positions :data:`PAPER_DESIRED_POSITIONS`, desired
+    attitudes all identity (so ``b*_ij = (p*_i - p*_j)/|p*_i - p*_j|``); initial positions the
+    desired ones plus N(0, 0.3^2) per coordinate and Haar-random initial attitudes, both from
+    ``numpy.random.default_rng(seed)``; ``step = 0.1``, ``W1 = W2 = 0.01 I``, ``|v_k|, |omega_k| <= 1``,
+    300 steps. The graph is NOT bearing rigid (rank 12 of 35): a :class:`NonRigidWarning` says so.
+    """
+    pos, rot = _paper_initial(seed)
+    s = from_configuration(
+        PAPER_EDGES, PAPER_DESIRED_POSITIONS, pos, rot, name="paper", seed=seed, **kwargs
+    )
+    return _warn_if_not_rigid(s)
+
+
+def paper_rigid(seed: int = 0, **kwargs: Any) -> Scenario:
+    """:func:`paper` with :data:`RIGID_EXTRA_EDGES` added: 20 edges, infinitesimally rigid."""
+    pos, rot = _paper_initial(seed)
+    edges = PAPER_EDGES + RIGID_EXTRA_EDGES
+    s = from_configuration(
+        edges, PAPER_DESIRED_POSITIONS, pos, rot, name="paper-rigid", seed=seed, **kwargs
+    )
+    return _warn_if_not_rigid(s)
+
+
+def rigid_graph(desired_positions: Array, degree: int, rng: np.random.Generator) -> list:
+    """A sparse symmetric graph on generic points: each agent measures its ``degree`` nearest
+    neighbours (and is measured back); random extra edges are added until rigid."""
+    n = len(desired_positions)
+    d = np.linalg.norm(desired_positions[:, None] - desired_positions[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    k = min(degree, n - 1)
+    pairs: set[tuple[int, int]] = set()
+    for i in range(n):
+        for j in np.argsort(d[i])[:k]:
+            pairs.add((min(i, int(j)), max(i, int(j))))
+    R = np.broadcast_to(np.eye(3), (n, 3, 3))
+
+    def edges_of(pairs_: set) -> list:
+        return [e for i, j in sorted(pairs_) for e in ((i, j), (j, i))]
+
+    while not rigidity_report(desired_positions, R, edges_of(pairs)).rigid:
+        i, j = rng.choice(n, size=2, replace=False)
+        pairs.add((min(int(i), int(j)), max(int(i), int(j))))
+    return edges_of(pairs)
+
+
+def random_rigid(
+    n: int,
+    seed: int = 0,
+    degree: int = 3,
+    spread: float = 3.0,
+    **kwargs: Any,
+) -> Scenario:
+    """A generic rigid target with random initial positions and attitudes.
+
+    Desired positions uniform in ``[0, spread]^3``, desired attitudes Haar-random, a symmetric
+    graph from :func:`rigid_graph`; initial positions uniform in the same cube and initial
+    attitudes Haar-random, all from ``numpy.random.default_rng(seed)``.
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 3:
+        raise ScenarioError(f"random_rigid: n must be an integer >= 3, got {n!r}")
+    rng = np.random.default_rng(seed)
+    dp = spread * rng.random((n, 3))
+    dr = random_rotation(rng, n)
+    edges = rigid_graph(dp, degree, rng)
+    pos = spread * rng.random((n, 3))
+    rot = random_rotation(rng, n)
+    kwargs.setdefault("name", f"random-rigid-{n}")
+    return from_configuration(edges, dp, pos, rot, desired_rotations=dr, seed=seed, **kwargs)
+
+
+BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}
+
+
+def named(name: str, seed: int = 0) -> Scenario:
+    """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``)."""
+    if name in BUILTINS:
+        return BUILTINS[name](seed)
+    if name.startswith("random-rigid-"):
+        try:
+            n = int(name.removeprefix("random-rigid-"))
+        except ValueError:
+            raise ScenarioError(f"unknown scenario '{name}'") from None
+        return random_rigid(n, seed)
+    raise ScenarioError(
+        f"unknown scenario '{name}' (choose paper, paper-rigid, random-rigid-N or a .toml file)"
+    )

@@ -1,0 +1,309 @@
+"""The exact discrete plant and the closed-loop simulator (paper eq. (1), eq. (20); notes sec. 3).
+
+Each agent follows the body-frame kinematics ``dR/dt = R hat(omega)``, ``dp/dt = R v`` with the
+inputs held over a step of length ``eps``. The exact zero-order-hold discretisation is
+
+    R(k+1) = R(k) exp(eps hat(omega(k))),     p(k+1) = p(k) + eps R(k) v(k).
+
+(The paper prints ``P_i(k+1) = R_i(k) v_i(k)``, a typo.) The attitude update is exact for an
+input held over the step; the position update is the one the notes and the paper specify, exact
+when ``omega = 0`` and first order otherwise (the full zero-order hold would be
+``p + eps R J(eps omega) v`` with J the left Jacobian of SO(3)). Every controller sees the same plant.
+
+The simulator alone integrates the plant; a controller only returns inputs. Failed solves are
+recorded per step in :attr:`Trajectory.status`, never hidden: a controller that raises or returns
+non-finite inputs gets zero input for that step and the step is marked.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.formation import bearing_error, relative_directions
+from trajopt.lie import exp_so3
+from trajopt.scenario import Scenario
+
+Array = NDArray[np.float64]
+
+#: Stop when an edge's length falls below this fraction of its smallest initial length.
+MIN_SEPARATION = 1e-3
+
+
+@dataclass(frozen=True)
+class State:
+    """What a controller sees at step ``k``: the full state of every agent."""
+
+    k: int
+    positions: Array
+    rotations: Array
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The interface every controller follows.
+
+    ``reset(scenario)`` prepares a run; ``step(state)`` returns body-frame inputs ``v`` and
+    ``omega`` of shape ``(n, 3)`` and an ``info`` dict whose ``"status"`` is ``"optimal"`` for a
+    successful solve and otherwise the solver's own word.
+    """
+
+    name: str
+
+    def reset(self, scenario: Scenario) -> None: ...
+
+    def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]: ...
+
+
+def plant_step(
+    positions: Array, rotations: Array, v: Array, omega: Array, eps: float
+) -> tuple[Array, Array]:
+    """One step of the exact plant: ``R exp(eps hat(omega))`` and ``p + eps R v``, batched."""
+    p_next = positions + eps * np.einsum("...ij,...j->...i", rotations, v)
+    R_next = rotations @ exp_so3(eps * omega)
+    return p_next, R_next
+
+
+def input_energy(v: Array, omega: Array, W1: Array, W2: Array) -> Array:
+    """Energy term of eq. (17): ``sum_i 1/2 <W1 v_i, v_i> + 1/2 <W2 omega_i, omega_i>``."""
+    return 0.5 * (
+        np.einsum("...ni,ij,...nj->...", v, W1, v)
+        + np.einsum("...ni,ij,...nj->...", omega, W2, omega)
+    )
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return x
+
+
+@dataclass
+class Trajectory:
+    """A closed-loop run. ``K`` is the number of steps taken (``steps`` unless stopped early).
+
+    Attributes
+    ----------
+    positions : (K+1, n, 3); rotations : (K+1, n, 3, 3)
+    v, omega : (K, n, 3) body-frame inputs applied
+    bearing_error : (K+1,) ``phi`` of eq. (7) at each state
+    energy : (K,) input term of eq. (17) at each step
+    solve_time : (K,) wall time of each controller step (s)
+    status : (K,) ``"optimal"`` where the step's solve succeeded, else the solver's word
+    info : per-step extra info from the controller (JSON-serialisable dicts)
+    stop_reason : ``"steps"``, ``"converged"`` or ``"collision: ..."``
+    """
+
+    scenario: str
+    controller: str
+    step: float
+    edges: NDArray[np.int_]
+    desired_bearings: Array
+    positions: Array
+    rotations: Array
+    v: Array
+    omega: Array
+    bearing_error: Array
+    energy: Array
+    solve_time: Array
+    status: NDArray[np.str_]
+    info: list[dict[str, Any]] = field(default_factory=list)
+    stop_reason: str = "steps"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.v.shape[0])
+
+    @property
+    def cost_bearing(self) -> float:
+        """``eps sum_k phi(k)`` over the steps taken (bearing part of eq. (17))."""
+        return float(self.step * np.sum(self.bearing_error[:-1]))
+
+    @property
+    def cost_energy(self) -> float:
+        """``eps sum_k 1/2 (<W1 v, v> + <W2 omega, omega>)`` (energy part of eq. (17))."""
+        return float(self.step * np.sum(self.energy))
+
+    @property
+    def total_cost(self) -> float:
+        """Closed-loop cost of eq. (17) summed over the run: bearing plus energy parts."""
+        return self.cost_bearing + self.cost_energy
+
+    @property
+    def final_error(self) -> float:
+        return float(self.bearing_error[-1])
+
+    @property
+    def failures(self) -> int:
+        """Number of steps whose solve did not succeed."""
+        return int(np.sum(self.status != "optimal"))
+
+    def steps_to(self, tol: float = 1e-6) -> int | None:
+        """First step at which the bearing error is below ``tol`` (``None`` if never)."""
+        hit = np.nonzero(self.bearing_error < tol)[0]
+        return int(hit[0]) if hit.size else None
+
+    def save(self, path: str | Path) -> Path:
+        """Write one ``.npz`` file: the arrays plus a JSON string ``meta`` for the rest."""
+        path = Path(path)
+        meta = {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "step": self.step,
+            "stop_reason": self.stop_reason,
+            "info": _jsonable(self.info),
+            "meta": _jsonable(self.meta),
+        }
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(
+            tmp,
+            edges=self.edges,
+            desired_bearings=self.desired_bearings,
+            positions=self.positions,
+            rotations=self.rotations,
+            v=self.v,
+            omega=self.omega,
+            bearing_error=self.bearing_error,
+            energy=self.energy,
+            solve_time=self.solve_time,
+            status=self.status.astype(str),
+            meta=np.array(json.dumps(meta)),
+        )
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Trajectory:
+        """Read a file written by :meth:`save`."""
+        with np.load(Path(path), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+        return cls(
+            scenario=meta["scenario"],
+            controller=meta["controller"],
+            step=float(meta["step"]),
+            stop_reason=meta["stop_reason"],
+            info=meta["info"],
+            meta=meta["meta"],
+            **arrays,
+        )
+
+
+def simulate(
+    scenario: Scenario,
+    controller: Controller,
+    steps: int | None = None,
+    stop_tol: float | None = None,
+    min_separation: float = MIN_SEPARATION,
+    progress: bool = False,
+) -> Trajectory:
+    """Run ``controller`` in closed loop on the exact plant from the scenario's initial state.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : Controller
+    steps : int, optional
+        Number of steps (default ``scenario.steps``).
+    stop_tol : float, optional
+        Stop early once the bearing error is below this value (``stop_reason = "converged"``).
+    min_separation : float
+        Stop (``stop_reason = "collision: ..."``) before any edge becomes shorter than this
+        fraction of the shortest initial edge, so that no bearing divides by a near-zero distance.
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    Trajectory
+    """
+    steps = scenario.steps if steps is None else steps
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
+        raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
+    n = scenario.n
+    eps = scenario.step
+    p = scenario.positions.copy()
+    R = scenario.rotations.copy()
+    _, d0 = relative_directions(p, scenario.edges)
+    d_stop = min_separation * float(d0.min())
+    controller.reset(scenario)
+    P, Rs, V, W = [p], [R], [], []
+    errs = [float(bearing_error(p, R, scenario.edges, scenario.desired_bearings))]
+    times, statuses, infos = [], [], []
+    stop_reason = "steps"
+    iterator = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc=f"{controller.name} on {scenario.name}", leave=False)
+    for k in iterator:
+        if stop_tol is not None and errs[-1] < stop_tol:
+            stop_reason = "converged"
+            break
+        t0 = time.perf_counter()
+        try:
+            v, w, info = controller.step(State(k, p.copy(), R.copy()))
+            v = np.asarray(v, dtype=float)
+            w = np.asarray(w, dtype=float)
+            info = dict(info)
+            if v.shape != (n, 3) or w.shape != (n, 3):
+                raise ValueError(f"controller returned shapes {v.shape}, {w.shape}; want ({n}, 3)")
+            status = str(info.get("status", "optimal"))
+            if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+                status, v, w = "nonfinite_input", np.zeros((n, 3)), np.zeros((n, 3))
+        except Exception as exc:  # a failed step is recorded, the run goes on with zero input
+            status = f"error: {type(exc).__name__}"
+            info = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+            v, w = np.zeros((n, 3)), np.zeros((n, 3))
+        times.append(time.perf_counter() - t0)
+        info["status"] = status
+        statuses.append(status)
+        infos.append(info)
+        p, R = plant_step(p, R, v, w, eps)
+        P.append(p)
+        Rs.append(R)
+        V.append(v)
+        W.append(w)
+        _, dist = relative_directions(p, scenario.edges)
+        errs.append(float(bearing_error(p, R, scenario.edges, scenario.desired_bearings)))
+        if dist.min() < d_stop:
+            e = scenario.edges[int(np.argmin(dist))]
+            stop_reason = f"collision: edge ({e[0]}, {e[1]}) length {dist.min():.3g} < {d_stop:.3g}"
+            break
+    V_arr = np.array(V).reshape(-1, n, 3)
+    W_arr = np.array(W).reshape(-1, n, 3)
+    return Trajectory(
+        scenario=scenario.name,
+        controller=controller.name,
+        step=eps,
+        edges=scenario.edges.copy(),
+        desired_bearings=scenario.desired_bearings.copy(),
+        positions=np.array(P),
+        rotations=np.array(Rs),
+        v=V_arr,
+        omega=W_arr,
+        bearing_error=np.array(errs),
+        energy=input_energy(V_arr, W_arr, scenario.W1, scenario.W2).reshape(-1),
+        solve_time=np.array(times, dtype=float),
+        status=np.array(statuses, dtype=str),
+        info=infos,
+        stop_reason=stop_reason,
+        meta={"seed": scenario.seed, "n": n, "m": scenario.m},
+    )
