@@ -443,14 +443,8 @@ def test_se3_exp_matches_expm_near_zero_and_pi(angle):
             np.testing.assert_allclose(lie.se3_log(T), xi, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "accuracy defect: for SMALL_ANGLE <= |phi| <~ 1e-2, b = (1 - cos t)/t^2 loses ~eps/t^2 to "
-        "cancellation and multiplies hat(phi) linearly in V, so so3_left_jacobian (and the "
-        "translation of se3_exp) is off by ~1e-13 instead of ~1e-16 (e.g. phi = (1.0001e-4, 0, 0))"
-    ),
-)
+# regression: b = (1 - cos t)/t^2 and c = (t - sin t)/t^3 lost ~1e-13 to cancellation just above
+# SMALL_ANGLE (found by the oracle below); now b = 2 sin^2(t/2)/t^2 and c uses its series below 1e-2
 def test_left_jacobian_accurate_just_above_small_angle():
     phi = np.array([1.0001e-4, 0.0, 0.0])
     np.testing.assert_allclose(

@@ -72,7 +72,8 @@ def _rodrigues_coefficients(theta: Array) -> tuple[Array, Array]:
     t = np.where(small, 1.0, theta)
     t2 = theta * theta
     a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(t) / t)
-    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(t)) / (t * t))
+    # 2 sin^2(t/2) / t^2 avoids the cancellation in 1 - cos(t) for small t
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * np.sin(0.5 * t) ** 2 / (t * t))
     return a, b
 
 
@@ -257,6 +258,9 @@ def _left_jacobian_coefficients(theta: Array) -> tuple[Array, Array]:
     t2 = theta * theta
     _, b = _rodrigues_coefficients(theta)
     c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - np.sin(t)) / t**3)
+    # (t - sin t)/t^3 cancels too: below 1e-2 use its series (error < 1e-17 there)
+    mid = (theta >= SMALL_ANGLE) & (theta < 1e-2)
+    c = np.where(mid, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2**3 / 362880.0, c)
     return b, c
 
 

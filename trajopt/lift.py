@@ -15,8 +15,8 @@ image of A is only ``[[a, -b], [b, a]]``.
 
 What holds for n = 2, 3 only: a rank-one trace-one ``Z = q q^T`` maps into SO(n) (for n = 3 this is
 the unit-quaternion map), so the top eigenvector of a linear objective gives a rotation (Lemma 1).
-For n >= 4 rank-one points map outside SO(n) (determinants between 0.5 and 1, non-orthogonal
-matrices), and the lift of a matrix is no longer unique (dim S^m - 1 > n^2), so :func:`lift_of`
+For n >= 4 rank-one points map outside SO(n) (non-orthogonal matrices with determinants below 1,
+some near 0), and the lift of a matrix is no longer unique (dim S^m - 1 > n^2), so :func:`lift_of`
 and :func:`rotation_from_unit_vector` are restricted to n <= 3.
 """
 

@@ -50,7 +50,9 @@ def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{name}: expected numbers of shape {_fmt(shape)} ({exc})") from None
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
+    ):
         raise ScenarioError(f"{name}: expected shape {_fmt(shape)}, got {a.shape}")
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0]
@@ -112,7 +114,7 @@ def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> No
     """Raise naming the edge whose two agents coincide (no bearing is defined)."""
     _, dist = relative_directions(positions, edges)
     scale = max(1.0, float(np.abs(positions).max()))
-    for (i, j), d in zip(edges, dist):
+    for (i, j), d in zip(edges, dist, strict=True):
         if not d > 1e-9 * scale:
             raise ScenarioError(f"{name}: edge ({i}, {j}) joins coincident agents {i} and {j}")
 
@@ -167,7 +169,7 @@ class Scenario:
         put(self, "edges", e)
         b = _array("desired_bearings", self.desired_bearings, (len(e), 3))
         norms = np.linalg.norm(b, axis=1)
-        for (i, j), nb in zip(e, norms):
+        for (i, j), nb in zip(e, norms, strict=True):
             if abs(nb - 1.0) > UNIT_TOL:
                 raise ScenarioError(
                     f"desired_bearings: edge ({i}, {j}) has |b*| = {nb:.6g}, not a unit vector"
@@ -461,8 +463,9 @@ def paper(seed: int = 0, **kwargs: Any) -> Scenario:
     Choices the paper leaves out: desired positions :data:`PAPER_DESIRED_POSITIONS`, desired
     attitudes all identity (so ``b*_ij = (p*_i - p*_j)/|p*_i - p*_j|``); initial positions the
     desired ones plus N(0, 0.3^2) per coordinate and Haar-random initial attitudes, both from
-    ``numpy.random.default_rng(seed)``; ``step = 0.1``, ``W1 = W2 = 0.01 I``, ``|v_k|, |omega_k| <= 1``,
-    300 steps. The graph is NOT bearing rigid (rank 12 of 35): a :class:`NonRigidWarning` says so.
+    ``numpy.random.default_rng(seed)``; ``step = 0.1``, ``W1 = W2 = 0.01 I``,
+    ``|v_k|, |omega_k| <= 1``, 300 steps. The graph is NOT bearing rigid (rank 12 of 35): a
+    :class:`NonRigidWarning` says so.
     """
     pos, rot = _paper_initial(seed)
     s = from_configuration(

@@ -8,7 +8,8 @@ inputs held over a step of length ``eps``. The exact zero-order-hold discretisat
 (The paper prints ``P_i(k+1) = R_i(k) v_i(k)``, a typo.) The attitude update is exact for an
 input held over the step; the position update is the one the notes and the paper specify, exact
 when ``omega = 0`` and first order otherwise (the full zero-order hold would be
-``p + eps R J(eps omega) v`` with J the left Jacobian of SO(3)). Every controller sees the same plant.
+``p + eps R J(eps omega) v`` with J the left Jacobian of SO(3)). Every controller sees the same
+plant.
 
 The simulator alone integrates the plant; a controller only returns inputs. Failed solves are
 recorded per step in :attr:`Trajectory.status`, never hidden: a controller that raises or returns

@@ -3,16 +3,16 @@ body-frame bearings; derived in ``docs/formulation.md``, section "BearingGradien
 
 With ``phi = 1/2 sum |b*_ij - b_ij|^2`` and ``b_ij = R_i^T g_ij``:
 
-* attitude: for ``R_i <- R_i exp(hat(theta))``, ``d b_ij / d theta = hat(b_ij)``, so the body-frame
-  gradient of phi is ``sum_j b_ij x b*_ij`` and descent gives ``omega_i = k_omega sum_j b*_ij x b_ij``
-  (agent i's own measurements only);
+* attitude: for ``R_i <- R_i exp(hat(theta))``, ``d b_ij / d theta = hat(b_ij)``, so the
+  body-frame gradient of phi is ``sum_j b_ij x b*_ij`` and descent gives
+  ``omega_i = k_omega sum_j b*_ij x b_ij`` (agent i's own measurements only);
 * position (``mode="gradient"``, default): ``-grad_{p_i} phi`` in the body frame,
-  ``v_i = k_v R_i^T ( sum_{(i,j)} R_i P(b_ij) b*_ij / d_ij - sum_{(k,i)} R_k P(b_ki) b*_ki / d_ki )``
+  ``v_i = k_v R_i^T (sum_{(i,j)} R_i P(b_ij) b*_ij / d_ij - sum_{(k,i)} R_k P(b_ki) b*_ki / d_ki)``
   with ``P(b) = I - b b^T`` and ``d`` the edge length. This is exact gradient descent on phi over
   SE(3)^n; it needs distances and the neighbours' measurements;
 * position (``mode="bearing-only"``): the Zhao-Zelazo law with body-frame bearings,
-  ``v_i = k_v sum_j P(b_ij) b*_ij``: own bearings only, no distances. With attitudes also moving it is
-  not a gradient flow, and on ``paper_rigid()`` it does not converge (measured: the error wanders
+  ``v_i = k_v sum_j P(b_ij) b*_ij``: own bearings only, no distances. With attitudes also moving it
+  is not a gradient flow, and on ``paper_rigid()`` it does not converge (measured: the error wanders
   between 0.1 and 2 over 3000 steps); kept for comparison.
 
 Inputs are scaled down (keeping their direction) to meet the box bounds of the scenario.
