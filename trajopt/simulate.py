@@ -226,8 +226,9 @@ def simulate(
     stop_tol : float, optional
         Stop early once the bearing error is below this value (``stop_reason = "converged"``).
     min_separation : float
-        Stop (``stop_reason = "collision: ..."``) before any edge becomes shorter than this
-        fraction of the shortest initial edge, so that no bearing divides by a near-zero distance.
+        Stop (``stop_reason = "collision: ..."``) instead of taking a step after which an edge
+        would be shorter than this fraction of the shortest initial edge: no recorded bearing ever
+        divides by a near-zero distance.
     progress : bool
         Show a tqdm progress bar.
 
@@ -273,21 +274,26 @@ def simulate(
             status = f"error: {type(exc).__name__}"
             info = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
             v, w = np.zeros((n, 3)), np.zeros((n, 3))
+        p_next, R_next = plant_step(p, R, v, w, eps)
+        _, dist = relative_directions(p_next, scenario.edges)
+        if not dist.min() >= d_stop:
+            # refuse the step: the recorded run ends at the last state whose bearings are defined
+            e = scenario.edges[int(np.nanargmin(np.where(np.isnan(dist), -1.0, dist)))]
+            stop_reason = (
+                f"collision: step {k} would bring edge ({e[0]}, {e[1]}) to length "
+                f"{float(np.nanmin(dist)):.3g} < {d_stop:.3g}"
+            )
+            break
         times.append(time.perf_counter() - t0)
         info["status"] = status
         statuses.append(status)
         infos.append(info)
-        p, R = plant_step(p, R, v, w, eps)
+        p, R = p_next, R_next
         P.append(p)
         Rs.append(R)
         V.append(v)
         W.append(w)
-        _, dist = relative_directions(p, scenario.edges)
         errs.append(float(bearing_error(p, R, scenario.edges, scenario.desired_bearings)))
-        if dist.min() < d_stop:
-            e = scenario.edges[int(np.argmin(dist))]
-            stop_reason = f"collision: edge ({e[0]}, {e[1]}) length {dist.min():.3g} < {d_stop:.3g}"
-            break
     V_arr = np.array(V).reshape(-1, n, 3)
     W_arr = np.array(W).reshape(-1, n, 3)
     return Trajectory(
