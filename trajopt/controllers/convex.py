@@ -1,0 +1,536 @@
+"""Convex controllers in the lifted space: the horizon MPC and the paper's greedy law (Section IV).
+
+Both solve, at every step, one convex program in which each agent's attitude at each stage is a
+point ``X = A(Z)`` of conv(SO(3)) with ``Z >= 0, tr Z = 1`` (eqs. (26)-(29)); the full derivation
+is in ``docs/formulation.md`` ("Convex MPC"). Per stage ``k = 0..H-1`` and agent ``i``, about a
+nominal trajectory ``(Rbar_k, pbar_k, vbar_k)`` that is the shifted previous plan rolled out on the
+exact plant (at the first step: the current state held):
+
+* attitude dynamics, chordal (tangent-space) form of the linearised exp map: the first-order step
+  ``R_{k+1} = R_k (I + eps hat(omega_k))`` (eq. (23), body frame) is imposed on its skew part only,
+
+      vee(Rbar_k^T X_{k+1} + X_k^T Rbar_{k+1} - Rbar_k^T Rbar_{k+1}) = eps omega_k,
+
+  the linearisation of ``vee(X_k^T X_{k+1}) = eps omega_k`` about the nominal. The symmetric part,
+  which the first-order step gets wrong by O(eps^2) and which makes the printed program infeasible
+  for every ``omega != 0`` (notes section 3), is left to the LMI. Feasible from every state on
+  SO(3) by construction: the nominal itself (with ``omega_k = vee(Rbar_k^T Rbar_{k+1}) / eps``,
+  inside the box because ``|sin t| <= |t|``) satisfies every constraint;
+* position dynamics, ``p_{k+1} = p_k + eps R_k v_k`` linearised in ``(R_k, v_k)``:
+  ``p_{k+1} = p_k + eps (Rbar_k v_k + (X_k - Rbar_k) vbar_k)`` (exact at ``k = 0``);
+* bearing term of eq. (17) per edge (default ``bearing_model="joint"``): the Gauss-Newton model of
+  the residual ``b*_ij - X_i^T g_ij``, linear in the lifted attitude and linearised in the
+  positions, ``1/2 |b*_ij - X_i^T gbar_ij - Rbar_i^T P(gbar_ij) (p_i - p_j) / dbar_ij|^2``. Its
+  linear part in X is the paper's alignment term ``-<gbar_ij b*_ij^T, X_i>`` (eqs. (11)-(12)); its
+  cross term couples the attitude and position corrections of the same edge. It is invariant to
+  scaling the formation, so a collapse is never rewarded (the naive surrogate
+  ``|P(g)(p_i - p_j)|^2`` is minimised by collapse). ``bearing_model="split"`` keeps the paper's
+  alignment term alone for the attitude and the Gauss-Newton term for the positions at the
+  nominal attitude: both then correct the same error and the loop converges far more slowly
+  (measured in ``docs/formulation.md``);
+* a per-step trust region ``tr(X_k^T X_{k+1}) >= 1 + 2 cos(theta_max)`` (linearised like the
+  dynamics), ``theta_max = eps sqrt(3) omega_max`` the largest angle one bounded step can turn:
+  without it the chordal model lets X jump to a symmetric rotation (angle pi) at no cost in
+  omega, because ``vee`` of a rotation by pi vanishes;
+* energy ``1/2 <W1 v, v> + 1/2 <W2 omega, omega>`` and the box bounds; optional terminal cost
+  ``1/2 e_H^T M e_H`` with ``M`` from the LQR Riccati solution (:mod:`trajopt.controllers.lqr`).
+
+The problem is written once as a DPP-parametrised cvxpy problem (compiled once per scenario
+structure, re-solved with new parameter values) and solved by Clarabel.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.formation import relative_directions
+from trajopt.lie import vee
+from trajopt.lift import basis, project
+from trajopt.scenario import Scenario
+from trajopt.simulate import State, plant_step
+
+Array = np.ndarray
+
+#: Relative eigenvalue threshold for the numerical rank of a lifted attitude Z (an interior-point
+#: solution keeps eigenvalues of order sqrt(tolerance) ~ 1e-5 on a rank-one face).
+RANK_TOL = 1e-4
+#: Safer Clarabel settings tried in turn when a solve does not end "optimal" (Clarabel's
+#: AlmostSolved, i.e. cvxpy's optimal_inaccurate, appears on about 1% of steps: the iterate is
+#: converged to ~1e-8 but the last step loses dual feasibility on the rank-one face of the LMI).
+RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
+    {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400},
+    {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_step_fraction": 0.9},
+    {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6, "equilibrate_enable": False},
+)
+#: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
+ALL_PAIRS_MAX_AGENTS = 20
+#: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
+TRUST_ANGLE_CAP = np.pi / 2
+
+
+def _vee_expr(M: cp.Expression) -> cp.Expression:
+    """vee of the skew part of a 3 x 3 cvxpy expression."""
+    return 0.5 * cp.hstack([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+
+
+class _Stack:
+    """One cvxpy Parameter holding ``count`` equally shaped blocks: a few large parameters make the
+    DPP re-solve far cheaper than thousands of small ones (each assignment is validated)."""
+
+    def __init__(self, count: int, shape: tuple[int, ...]) -> None:
+        self.shape = shape
+        if len(shape) == 2:
+            self.param = cp.Parameter((count * shape[0], shape[1]))
+        else:
+            self.param = cp.Parameter(count * (shape[0] if shape else 1))
+
+    def __getitem__(self, idx: int) -> cp.Expression:
+        if not self.shape:
+            return self.param[idx]
+        r = self.shape[0]
+        return self.param[idx * r : (idx + 1) * r]
+
+    def set(self, values: Array) -> None:
+        self.param.value = np.asarray(values, dtype=float).reshape(self.param.shape)
+
+
+@dataclass
+class _Program:
+    """The compiled cvxpy problem and handles to its parameters and variables."""
+
+    prob: cp.Problem
+    Z: list[list[cp.Variable]]  # [k][i], stage k+1
+    v: cp.Variable  # (H, 3n)
+    w: cp.Variable  # (H, 3n)
+    p: cp.Variable  # (H, 3n), stage k+1
+    params: dict[str, Any]
+
+
+def nominal_rollout(
+    positions: Array, rotations: Array, v: Array, omega: Array, eps: float
+) -> tuple[Array, Array]:
+    """Roll the exact plant from the current state under planned inputs ``(H, n, 3)``."""
+    H = v.shape[0]
+    P = np.empty((H + 1,) + positions.shape)
+    R = np.empty((H + 1,) + rotations.shape)
+    P[0], R[0] = positions, rotations
+    for k in range(H):
+        P[k + 1], R[k + 1] = plant_step(P[k], R[k], v[k], omega[k], eps)
+    return P, R
+
+
+class ConvexMPC:
+    """Horizon MPC in the lifted space with the conv(SO(3)) LMI (see module docstring).
+
+    Parameters
+    ----------
+    horizon : int
+        Number of stages H >= 1.
+    terminal : {None, "lqr"}
+        Optional terminal cost ``1/2 e_H^T M e_H`` from the Riccati solution of the linearised
+        bearing-error dynamics (same as :class:`~trajopt.controllers.lqr.LQRBaseline`).
+    coupling : {"joint", "agent"}
+        ``"joint"``: one centralised program; ``"agent"``: each agent plans with its neighbours'
+        positions held at their nominal values (the decentralised reading of eq. (19)).
+    trust_radius : float
+        Every planned position stays within ``trust_radius * (shortest current edge)`` of its
+        nominal, per coordinate: the positions' trust region of the sequential linearisation.
+    safety : float
+        Every pair of agents (every measured pair beyond ``ALL_PAIRS_MAX_AGENTS`` agents) is kept
+        at least ``safety * (smallest initial distance)`` apart by the linear constraint
+        ``gbar^T (p_i - p_j) >= d`` (exact lower bound on the distance, so the guarantee holds for
+        the plant's next state); pairs already closer may not get closer than their nominal.
+    fix_positions : bool
+        Hold ``v = 0`` (attitude-only problem; with ``horizon=1`` this is Lemma 1 plus dynamics).
+    solver_options : dict, optional
+        Extra keyword arguments for Clarabel.
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        horizon: int = 10,
+        terminal: Literal["lqr"] | None = None,
+        coupling: Literal["joint", "agent"] = "joint",
+        fix_positions: bool = False,
+        bearing_model: Literal["joint", "split"] = "joint",
+        trust_radius: float = 0.25,
+        safety: float = 0.3,
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        if not trust_radius > 0:
+            raise ValueError(f"trust_radius must be positive, got {trust_radius!r}")
+        self.trust_radius = float(trust_radius)
+        if not 0 <= safety < 1:
+            raise ValueError(f"safety must be in [0, 1), got {safety!r}")
+        self.safety = float(safety)
+        self._d_safe = 0.0
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if terminal not in (None, "lqr"):
+            raise ValueError(f"terminal must be None or 'lqr', got {terminal!r}")
+        if coupling not in ("joint", "agent"):
+            raise ValueError(f"coupling must be 'joint' or 'agent', got {coupling!r}")
+        self.horizon = int(horizon)
+        self.terminal = terminal
+        self.coupling = coupling
+        self.fix_positions = bool(fix_positions)
+        if bearing_model not in ("joint", "split"):
+            raise ValueError(f"bearing_model must be 'joint' or 'split', got {bearing_model!r}")
+        self.bearing_model = bearing_model
+        self.solver_options = dict(solver_options or {})
+        self.scenario: Scenario | None = None
+        self._program: _Program | None = None
+        self._key: tuple | None = None
+        self._plan_v: Array | None = None
+        self._plan_w: Array | None = None
+
+    # ------------------------------------------------------------------ build
+    def _build(self, s: Scenario) -> _Program:
+        n, H, eps = s.n, self.horizon, s.step
+        edges = s.edges
+        m = len(edges)
+        A = basis(3)
+        Bf = np.zeros((9, 16))
+        for a in range(3):
+            for b in range(3):
+                Bf[3 * a + b] = A[a, b].reshape(-1, order="F")
+        Z = [[cp.Variable((4, 4), PSD=True) for _ in range(n)] for _ in range(H)]
+        X = [
+            [cp.reshape(Bf @ cp.vec(Z[k][i], order="F"), (3, 3), order="C") for i in range(n)]
+            for k in range(H)
+        ]
+        v = cp.Variable((H, 3 * n))
+        w = cp.Variable((H, 3 * n))
+        p = cp.Variable((H, 3 * n))
+        par: dict[str, Any] = {
+            "R": _Stack((H + 1) * n, (3, 3)),  # nominal attitudes, block k * n + i
+            "c": _Stack(H * n, (3,)),
+            "t": _Stack(H * n, ()),
+            "vbar": _Stack(H * n, (3,)),
+            "d": _Stack(H * n, (3,)),
+            "p0": cp.Parameter(3 * n),
+            "C": _Stack(H * n, (3, 3)),
+            "J": _Stack(H * m, (3, 3)),  # block k * m + e
+            "r": _Stack(H * m, (3,)),
+            "g": _Stack(H * m, (3,)),
+        }
+        Rb, c, t, vb, d = par["R"], par["c"], par["t"], par["vbar"], par["d"]
+        C, J, r, g = par["C"], par["J"], par["r"], par["g"]
+        cons = [cp.trace(Z[k][i]) == 1 for k in range(H) for i in range(n)]
+        # largest rotation angle of one step allowed by the box: eps * sqrt(3) * omega_max
+        theta_max = min(eps * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
+        cos_floor = 1.0 + 2.0 * np.cos(theta_max)
+        for k in range(H):
+            for i in range(n):
+                sl = slice(3 * i, 3 * i + 3)
+                # attitude: chordal linearised exp map, vee(X_k^T X_{k+1}) = eps omega_k, and the
+                # step's angle bound tr(X_k^T X_{k+1}) >= 1 + 2 cos(theta_max), both linearised
+                M = Rb[k * n + i].T @ X[k][i]
+                if k > 0:
+                    M = M + X[k - 1][i].T @ Rb[(k + 1) * n + i]
+                lhs = _vee_expr(M)
+                tr = cp.trace(M)
+                if k > 0:
+                    lhs = lhs - c[k * n + i]
+                    tr = tr - t[k * n + i]
+                cons.append(lhs == eps * w[k, sl])
+                cons.append(tr >= cos_floor)
+                # positions: linearised p_{k+1} = p_k + eps R_k v_k
+                prev = par["p0"][sl] if k == 0 else p[k - 1, sl]
+                step = eps * (Rb[k * n + i] @ v[k, sl])
+                if k > 0:
+                    step = step + eps * (X[k - 1][i] @ vb[k * n + i]) - d[k * n + i]
+                cons.append(p[k, sl] == prev + step)
+        # trust region of the sequential linearisation: stay near the nominal positions, so that
+        # the linear bearing model is never extrapolated through a neighbour (module docstring)
+        par["pbar"] = cp.Parameter(H * 3 * n)
+        par["rho"] = cp.Parameter(nonneg=True)
+        cons.append(cp.abs(cp.vec(p, order="C") - par["pbar"]) <= par["rho"])
+        # collision avoidance, convex and conservative: gbar_q^T (p_i - p_j) <= |p_i - p_j|, so
+        # gbar_q^T (p_i - p_j) >= dlow_q keeps every pair q at least dlow_q apart
+        pairs = self._pairs(s)
+        if len(pairs):
+            par["gq"] = _Stack(H * len(pairs), (3,))
+            par["dlow"] = cp.Parameter(H * len(pairs))
+            sep = [
+                par["gq"][k * len(pairs) + q] @ (p[k, 3 * i : 3 * i + 3] - p[k, 3 * j : 3 * j + 3])
+                for k in range(H)
+                for q, (i, j) in enumerate(pairs)
+            ]
+            cons.append(cp.hstack(sep) >= par["dlow"])
+        cons += [cp.abs(v) <= s.v_max] if np.isfinite(s.v_max) else []
+        cons += [cp.abs(w) <= s.omega_max] if np.isfinite(s.omega_max) else []
+        if self.fix_positions:
+            cons.append(v == 0)
+        L1 = np.linalg.cholesky(s.W1)
+        L2 = np.linalg.cholesky(s.W2)
+        energy = 0.5 * (
+            cp.sum_squares(v @ np.kron(np.eye(n), L1)) + cp.sum_squares(w @ np.kron(np.eye(n), L2))
+        )
+        att = 0
+        res = []
+        for k in range(H):
+            if self.bearing_model == "split":
+                for i in range(n):
+                    att = att - cp.sum(cp.multiply(C[k * n + i], X[k][i]))
+            for e, (i, j) in enumerate(edges):
+                pi = p[k, 3 * i : 3 * i + 3]
+                lin = J[k * m + e] @ pi
+                if self.coupling == "joint":
+                    lin = lin - J[k * m + e] @ p[k, 3 * j : 3 * j + 3]
+                if self.bearing_model == "joint":
+                    lin = lin + X[k][i].T @ g[k * m + e]
+                res.append(r[k * m + e] - lin)
+        objective = att + 0.5 * cp.sum_squares(cp.hstack(res)) + energy
+        if self.terminal == "lqr":
+            LM = cp.Parameter((3 * m, 3 * m))
+            evar = cp.Variable(3 * m)
+            for e, (i, j) in enumerate(edges):
+                lin = (
+                    X[H - 1][i].T @ g[(H - 1) * m + e]
+                    - s.desired_bearings[e]
+                    + J[(H - 1) * m + e]
+                    @ (p[H - 1, 3 * i : 3 * i + 3] - p[H - 1, 3 * j : 3 * j + 3])
+                )
+                cons.append(evar[3 * e : 3 * e + 3] == lin)
+            objective = objective + 0.5 * cp.sum_squares(LM.T @ evar)
+            par["LM"] = LM
+        prob = cp.Problem(cp.Minimize(objective), cons)
+        if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error, not a user error
+            raise RuntimeError("ConvexMPC program is not DPP")
+        return _Program(prob=prob, Z=Z, v=v, w=w, p=p, params=par)
+
+    @staticmethod
+    def _pairs(s: Scenario) -> NDArray[np.int_]:
+        """Pairs kept apart: every pair for small teams, the (undirected) edges beyond."""
+        if s.n <= ALL_PAIRS_MAX_AGENTS:
+            return np.array([(i, j) for i in range(s.n) for j in range(i + 1, s.n)], dtype=int)
+        und = {(min(int(i), int(j)), max(int(i), int(j))) for i, j in s.edges}
+        return np.array(sorted(und), dtype=int).reshape(-1, 2)
+
+    def reset(self, scenario: Scenario) -> None:
+        key = (
+            scenario.n,
+            scenario.edges.tobytes(),
+            scenario.step,
+            scenario.W1.tobytes(),
+            scenario.W2.tobytes(),
+            scenario.v_max,
+            scenario.omega_max,
+            scenario.desired_bearings.tobytes(),
+        )
+        if self._program is None or key != self._key:
+            self._program = self._build(scenario)
+            self._key = key
+        self.scenario = scenario
+        pairs = self._pairs(scenario)
+        if len(pairs):
+            d0 = np.linalg.norm(
+                scenario.positions[pairs[:, 0]] - scenario.positions[pairs[:, 1]], axis=1
+            )
+            self._d_safe = self.safety * float(d0.min())
+        self._plan_v = None
+        self._plan_w = None
+
+    # ------------------------------------------------------------------ parameters
+    def _nominal(self, state: State) -> tuple[Array, Array, Array, Array]:
+        s = self.scenario
+        assert s is not None
+        n, H = s.n, self.horizon
+        if self._plan_v is None:
+            v = np.zeros((H, n, 3))
+            w = np.zeros((H, n, 3))
+        else:
+            v = np.concatenate([self._plan_v[1:], self._plan_v[-1:]])
+            w = np.concatenate([self._plan_w[1:], self._plan_w[-1:]])
+        P, R = nominal_rollout(state.positions, state.rotations, v, w, s.step)
+        return P, R, v, w
+
+    def _set_parameters(self, state: State, P: Array, R: Array, vbar: Array) -> None:
+        s = self.scenario
+        prog = self._program
+        assert s is not None and prog is not None
+        par, eps, H, n = prog.params, s.step, self.horizon, s.n
+        edges, bs = s.edges, s.desired_bearings
+        par["p0"].value = state.positions.reshape(-1)
+        par["pbar"].value = P[1:].reshape(-1)
+        _, d_now = relative_directions(state.positions, edges)
+        par["rho"].value = self.trust_radius * float(d_now.min())
+        par["R"].set(R)
+        Rk, Rk1 = R[:-1], R[1:]  # (H, n, 3, 3): stage k and k + 1
+        rel = np.swapaxes(Rk, -1, -2) @ Rk1
+        par["c"].set(vee(rel))
+        par["t"].set(np.trace(rel, axis1=-2, axis2=-1))
+        par["vbar"].set(vbar)
+        par["d"].set(eps * np.einsum("knab,knb->kna", Rk, vbar))
+        g, dist = relative_directions(P[1:], edges)  # (H, m, 3), (H, m)
+        Ri = Rk1[:, edges[:, 0]]  # nominal attitude of the measuring agent at stage k + 1
+        proj = np.eye(3) - g[..., :, None] * g[..., None, :]
+        J = np.einsum("keba,kebc->keac", Ri, proj) / dist[..., None, None]
+        if self.bearing_model == "joint":  # residual b* - X^T g - J (p_i - p_j)
+            r = np.broadcast_to(bs, g.shape).copy()
+        else:  # residual b* - Rbar^T g - J (p_i - p_j), attitude term -<C, X> separately
+            r = bs - np.einsum("keba,keb->kea", Ri, g)
+        if self.coupling == "agent":  # fold the held neighbour into the residual
+            r = r + np.einsum("keab,keb->kea", J, P[1:][:, edges[:, 1]])
+        C = np.zeros((H, n, 3, 3))
+        np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * bs[None, :, None, :])
+        par["C"].set(C)
+        par["J"].set(J)
+        par["r"].set(r)
+        par["g"].set(g)
+        pairs = self._pairs(s)
+        if len(pairs):
+            gq, dq = relative_directions(P[1:], pairs)
+            par["gq"].set(gq)
+            # never ask more than the nominal already has: the nominal stays feasible
+            par["dlow"].value = np.minimum(self._d_safe, dq).reshape(-1)
+        if self.terminal == "lqr":
+            from trajopt.controllers.lqr import terminal_cost_matrix
+
+            M = terminal_cost_matrix(s, P[H], R[H])
+            lam, V = np.linalg.eigh(0.5 * (M + M.T))
+            par["LM"].value = V * np.sqrt(np.clip(lam, 0.0, None))
+
+    # ------------------------------------------------------------------ solve
+    def _solve(self) -> tuple[str, dict[str, Any]]:
+        prog = self._program
+        assert prog is not None
+        attempts = [dict(self.solver_options)] + [
+            {**self.solver_options, **retry} for retry in RETRY_SETTINGS
+        ]
+        status, stats = "solver_error", {}
+        for attempt, opts in enumerate(attempts):
+            try:
+                prog.prob.solve(solver=cp.CLARABEL, **opts)
+                status = str(prog.prob.status)
+            except cp.error.SolverError as exc:
+                status = "solver_error"
+                stats["error"] = str(exc)
+            st = prog.prob.solver_stats
+            stats.update(
+                {
+                    "iterations": int(st.num_iters) if st and st.num_iters is not None else -1,
+                    "solver_time": float(st.solve_time) if st and st.solve_time else float("nan"),
+                    "attempts": attempt + 1,
+                }
+            )
+            if status == "optimal":
+                break
+        return status, stats
+
+    def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
+        s = self.scenario
+        prog = self._program
+        if s is None or prog is None:
+            raise RuntimeError("ConvexMPC.step called before reset")
+        n, H = s.n, self.horizon
+        t0 = time.perf_counter()
+        P, R, vbar, wbar = self._nominal(state)
+        self._set_parameters(state, P, R, vbar)
+        status, info = self._solve()
+        info["status"] = status
+        info["wall_time"] = time.perf_counter() - t0
+        if status not in ("optimal", "optimal_inaccurate") or prog.v.value is None:
+            # documented fallback: the shifted previous plan's first input (zero at step 0)
+            info["fallback"] = "shifted_plan" if self._plan_v is not None else "zero"
+            self._plan_v, self._plan_w = vbar, wbar
+            return vbar[0].copy(), wbar[0].copy(), info
+        v = prog.v.value.reshape(H, n, 3)
+        w = prog.w.value.reshape(H, n, 3)
+        v = np.clip(v, -s.v_max, s.v_max)
+        w = np.clip(w, -s.omega_max, s.omega_max)
+        self._plan_v, self._plan_w = v, w
+        info["objective"] = float(prog.prob.value)
+        info.update(self._tightness())
+        return v[0].copy(), w[0].copy(), info
+
+    # ------------------------------------------------------------------ tightness
+    def lifted_plan(self) -> tuple[Array, Array]:
+        """The last solve's lifted attitudes ``Z (H, n, 4, 4)`` and ``X = A(Z) (H, n, 3, 3)``."""
+        prog = self._program
+        assert prog is not None
+        Z = np.array([[z.value for z in row] for row in prog.Z])
+        return Z, project(Z)
+
+    def _tightness(self) -> dict[str, Any]:
+        """How far the plan's attitudes are from SO(3), and what rounding them costs."""
+        Z, X = self.lifted_plan()
+        Z = 0.5 * (Z + np.swapaxes(Z, -1, -2))
+        sv = np.linalg.svd(X, compute_uv=False)  # (H, n, 3)
+        lam, V = np.linalg.eigh(Z)
+        top = np.maximum(lam[..., -1:], 1e-300)
+        rank = np.sum(lam > RANK_TOL * top, axis=-1)
+        gap = lam[..., -1] - lam[..., -2]
+        eta = V[..., :, -1]
+        Zr = eta[..., :, None] * eta[..., None, :]
+        # objective of the plan with every lifted attitude rounded to its top eigenvector (a
+        # rotation, Lemma 1), everything else kept; the dynamics rows are not re-solved
+        prog = self._program
+        assert prog is not None
+        relaxed = float(prog.prob.value)
+        saved = [[z.value for z in row] for row in prog.Z]
+        # save_value: the solver's own Z may sit 1e-10 outside the PSD cone, which .value rejects
+        for k, row in enumerate(prog.Z):
+            for i, z in enumerate(row):
+                z.save_value(Zr[k, i])
+        rounded = float(prog.prob.objective.value)
+        for k, row in enumerate(prog.Z):
+            for i, z in enumerate(row):
+                z.save_value(saved[k][i])
+        rounding_gap = rounded - relaxed
+        return {
+            "so3_distance": float(np.max(np.abs(sv - 1.0))),
+            "singular_values_min": float(sv.min()),
+            "singular_values": sv.tolist(),
+            "lift_rank_max": int(rank.max()),
+            "lift_eigengap_min": float(gap.min()),
+            "rounding_gap": rounding_gap,
+        }
+
+
+class GreedyRelaxation(ConvexMPC):
+    """The paper's per-step convex law (eq. (19)), read faithfully and made well posed.
+
+    One convex program per step over one stage and all agents (eq. (19) sums over every edge), in
+    the lifted space ``Z_i >= 0, tr Z_i = 1``: maximise the alignment
+    ``sum_ij <A^dagger(pbar_ij b*_ij^T), Z_i>`` minus the energy (the printed ``+`` before the
+    energy terms is read as ``-``: eq. (17) is minimised), with the first-order body-frame step
+    ``R(k+1) = R(k)(I + eps hat(omega))`` imposed on its tangent part (the printed
+    ``Z(k+1) = Z(k) + eps A^dagger(hat(omega))`` is infeasible for every ``omega != 0``, notes
+    section 3). The printed law has no position term besides the energy, so it would never move
+    the agents (``v = 0`` is optimal); we add the Gauss-Newton bearing model in the positions, with
+    its attitude coupling (module docstring). The result is exactly ``ConvexMPC(horizon=1)``
+    with no terminal cost: the greedy law is the one-stage MPC (a test checks they give the same
+    inputs). Options that the paper leaves open are kept: ``bearing_model="split"`` (alignment and
+    position terms decoupled) and ``coupling="agent"`` (each agent holds its neighbours fixed);
+    both converge much more slowly or not at all on ``paper_rigid()`` (see
+    ``docs/formulation.md``).
+    """
+
+    name = "greedy"
+
+    def __init__(
+        self,
+        bearing_model: Literal["joint", "split"] = "joint",
+        coupling: Literal["joint", "agent"] = "joint",
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(
+            horizon=1,
+            terminal=None,
+            coupling=coupling,
+            bearing_model=bearing_model,
+            solver_options=solver_options,
+        )
+
+
+__all__ = ["ConvexMPC", "GreedyRelaxation", "nominal_rollout"]
