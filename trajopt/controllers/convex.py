@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.formation import relative_directions
-from trajopt.lie import vee
+from trajopt.lie import hat, vee
 from trajopt.lift import basis, project
 from trajopt.scenario import Scenario
 from trajopt.simulate import State, plant_step
@@ -70,6 +70,8 @@ RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
 )
 #: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
 ALL_PAIRS_MAX_AGENTS = 20
+#: Price per unit of violated separation (exact penalty; far above any bearing-cost gradient).
+SEPARATION_PENALTY = 1e3
 #: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
 TRUST_ANGLE_CAP = np.pi / 2
 
@@ -125,6 +127,70 @@ def nominal_rollout(
     return P, R
 
 
+def _vee_of_rt(R: Array) -> Array:
+    """Matrices ``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec)."""
+    T = np.zeros(R.shape[:-2] + (9, 9))  # vec(R^T X) = T vec(X): (R^T X)_ab = sum_c R_ca X_cb
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                T[..., 3 * a + b, 3 * c + b] = R[..., c, a]
+    S = np.zeros((3, 9))  # vee of the skew part of a row-major 3 x 3
+    for row, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):
+        S[row, 3 * a + b] += 0.5
+        S[row, 3 * b + a] -= 0.5
+    return S @ T
+
+
+def bearing_model_data(
+    model: str, P: Array, R: Array, edges: NDArray[np.int_], desired: Array, n: int
+) -> tuple[Array, Array, Array, Array]:
+    """Data of the convex bearing model per stage (``docs/formulation.md``, "Bearing models").
+
+    The model is ``sum_i <lin_i, vec(X_i)> + 1/2 sum_e |r_e - J_e (p_i - p_j) - K_e vec(X_i)|^2``
+    about nominal positions ``P (H, n, 3)`` and attitudes ``R (H, n, 3, 3)``, with
+    ``gbar, dbar`` the nominal directions and lengths, ``bbar = Rbar_i^T gbar``,
+    ``rbar = b* - bbar`` and ``J = Rbar_i^T P(gbar) / dbar`` (so ``J (pbar_i - pbar_j) = 0``):
+
+    * ``"coupled"`` (default): the paper's alignment ``-<gbar b*^T, X_i>`` (eq. (11)), linear in
+      X, plus the Gauss-Newton model of the residual in tangent coordinates,
+      ``1/2 |rbar - J dp - hat(bbar) dtheta|^2`` with ``dtheta = vee(Rbar_i^T X_i)``, minus its
+      linear term in ``dtheta`` (the alignment already carries that gradient). The curvature in X
+      comes from the LMI; the cross term couples the attitude and position corrections;
+    * ``"joint"``: Gauss-Newton in X itself, ``1/2 |b* - X_i^T gbar - J dp|^2``; loose (interior X
+      lowers ``|X^T g|`` whenever residuals remain);
+    * ``"split"``: alignment for X, Gauss-Newton ``1/2 |rbar - J dp|^2`` for p, no coupling.
+
+    Returns
+    -------
+    lin (H, n, 9), J (H, m, 3, 3), K (H, m, 3, 9), r (H, m, 3)
+    """
+    g, dist = relative_directions(P, edges)  # (H, m, 3), (H, m)
+    Ri = R[:, edges[:, 0]]  # nominal attitude of the measuring agent
+    proj = np.eye(3) - g[..., :, None] * g[..., None, :]
+    J = np.einsum("keba,kebc->keac", Ri, proj) / dist[..., None, None]
+    bbar = np.einsum("keba,keb->kea", Ri, g)
+    H, m = g.shape[:2]
+    C = np.zeros((H, n, 3, 3))  # alignment cost matrices of eq. (11)
+    np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * desired[None, :, None, :])
+    lin = -C.reshape(H, n, 9)
+    K = np.zeros((H, m, 3, 9))
+    r = desired - bbar
+    if model == "joint":
+        # X^T g = G vec(X): (X^T g)_b = sum_c X_cb g_c
+        for b in range(3):
+            for c in range(3):
+                K[..., b, 3 * c + b] = g[..., c]
+        r = np.broadcast_to(desired, g.shape).copy()
+        lin = np.zeros_like(lin)
+    elif model == "coupled":
+        K = np.einsum("keab,kebc->keac", hat(bbar), _vee_of_rt(Ri))
+        corr = np.einsum("keca,kec->kea", K, r)  # K^T rbar: the duplicated gradient
+        np.add.at(lin, (slice(None), edges[:, 0]), corr)
+    elif model != "split":
+        raise ValueError(f"unknown bearing model {model!r}")
+    return lin, J, K, r
+
+
 class ConvexMPC:
     """Horizon MPC in the lifted space with the conv(SO(3)) LMI (see module docstring).
 
@@ -144,8 +210,8 @@ class ConvexMPC:
     safety : float
         Every pair of agents (every measured pair beyond ``ALL_PAIRS_MAX_AGENTS`` agents) is kept
         at least ``safety * (smallest initial distance)`` apart by the linear constraint
-        ``gbar^T (p_i - p_j) >= d`` (exact lower bound on the distance, so the guarantee holds for
-        the plant's next state); pairs already closer may not get closer than their nominal.
+        ``gbar^T (p_i - p_j) >= d`` (a lower bound on the distance, so it holds for the plant's
+        next state), imposed with an exact penalty so that the program is always feasible.
     fix_positions : bool
         Hold ``v = 0`` (attitude-only problem; with ``horizon=1`` this is Lemma 1 plus dynamics).
     solver_options : dict, optional
@@ -160,7 +226,7 @@ class ConvexMPC:
         terminal: Literal["lqr"] | None = None,
         coupling: Literal["joint", "agent"] = "joint",
         fix_positions: bool = False,
-        bearing_model: Literal["joint", "split"] = "joint",
+        bearing_model: Literal["coupled", "joint", "split"] = "coupled",
         trust_radius: float = 0.25,
         safety: float = 0.3,
         solver_options: dict[str, Any] | None = None,
@@ -182,8 +248,10 @@ class ConvexMPC:
         self.terminal = terminal
         self.coupling = coupling
         self.fix_positions = bool(fix_positions)
-        if bearing_model not in ("joint", "split"):
-            raise ValueError(f"bearing_model must be 'joint' or 'split', got {bearing_model!r}")
+        if bearing_model not in ("coupled", "joint", "split"):
+            raise ValueError(
+                f"bearing_model must be 'coupled', 'joint' or 'split', got {bearing_model!r}"
+            )
         self.bearing_model = bearing_model
         self.solver_options = dict(solver_options or {})
         self.scenario: Scenario | None = None
@@ -203,10 +271,8 @@ class ConvexMPC:
             for b in range(3):
                 Bf[3 * a + b] = A[a, b].reshape(-1, order="F")
         Z = [[cp.Variable((4, 4), PSD=True) for _ in range(n)] for _ in range(H)]
-        X = [
-            [cp.reshape(Bf @ cp.vec(Z[k][i], order="F"), (3, 3), order="C") for i in range(n)]
-            for k in range(H)
-        ]
+        xv = [[Bf @ cp.vec(Z[k][i], order="F") for i in range(n)] for k in range(H)]  # vec(X)
+        X = [[cp.reshape(xv[k][i], (3, 3), order="C") for i in range(n)] for k in range(H)]
         v = cp.Variable((H, 3 * n))
         w = cp.Variable((H, 3 * n))
         p = cp.Variable((H, 3 * n))
@@ -217,13 +283,13 @@ class ConvexMPC:
             "vbar": _Stack(H * n, (3,)),
             "d": _Stack(H * n, (3,)),
             "p0": cp.Parameter(3 * n),
-            "C": _Stack(H * n, (3, 3)),
+            "lin": _Stack(H * n, (9,)),  # linear cost on vec(X), block k * n + i
             "J": _Stack(H * m, (3, 3)),  # block k * m + e
+            "K": _Stack(H * m, (3, 9)),
             "r": _Stack(H * m, (3,)),
-            "g": _Stack(H * m, (3,)),
         }
         Rb, c, t, vb, d = par["R"], par["c"], par["t"], par["vbar"], par["d"]
-        C, J, r, g = par["C"], par["J"], par["r"], par["g"]
+        lin, J, K, r = par["lin"], par["J"], par["K"], par["r"]
         cons = [cp.trace(Z[k][i]) == 1 for k in range(H) for i in range(n)]
         # largest rotation angle of one step allowed by the box: eps * sqrt(3) * omega_max
         theta_max = min(eps * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
@@ -255,17 +321,22 @@ class ConvexMPC:
         par["rho"] = cp.Parameter(nonneg=True)
         cons.append(cp.abs(cp.vec(p, order="C") - par["pbar"]) <= par["rho"])
         # collision avoidance, convex and conservative: gbar_q^T (p_i - p_j) <= |p_i - p_j|, so
-        # gbar_q^T (p_i - p_j) >= dlow_q keeps every pair q at least dlow_q apart
+        # gbar_q^T (p_i - p_j) >= d_safe keeps every pair q at least d_safe apart. Imposed with an
+        # exact penalty (slack sigma >= 0 at price SEPARATION_PENALTY), so the program stays
+        # feasible from any state; whenever the hard constraint can be met, sigma = 0.
         pairs = self._pairs(s)
+        sep_cost = 0
         if len(pairs):
             par["gq"] = _Stack(H * len(pairs), (3,))
-            par["dlow"] = cp.Parameter(H * len(pairs))
+            par["dsafe"] = cp.Parameter(nonneg=True)
+            sigma = cp.Variable(H * len(pairs), nonneg=True)
             sep = [
                 par["gq"][k * len(pairs) + q] @ (p[k, 3 * i : 3 * i + 3] - p[k, 3 * j : 3 * j + 3])
                 for k in range(H)
                 for q, (i, j) in enumerate(pairs)
             ]
-            cons.append(cp.hstack(sep) >= par["dlow"])
+            cons.append(cp.hstack(sep) >= par["dsafe"] - sigma)
+            sep_cost = SEPARATION_PENALTY * cp.sum(sigma)
         cons += [cp.abs(v) <= s.v_max] if np.isfinite(s.v_max) else []
         cons += [cp.abs(w) <= s.omega_max] if np.isfinite(s.omega_max) else []
         if self.fix_positions:
@@ -275,32 +346,27 @@ class ConvexMPC:
         energy = 0.5 * (
             cp.sum_squares(v @ np.kron(np.eye(n), L1)) + cp.sum_squares(w @ np.kron(np.eye(n), L2))
         )
+        # bearing term, one form for every model (see _bearing_model_data):
+        #   sum_i <lin_i, vec(X_i)> + 1/2 sum_e |r_e - J_e (p_i - p_j) - K_e vec(X_i)|^2
         att = 0
         res = []
         for k in range(H):
-            if self.bearing_model == "split":
-                for i in range(n):
-                    att = att - cp.sum(cp.multiply(C[k * n + i], X[k][i]))
+            for i in range(n):
+                att = att + lin[k * n + i] @ xv[k][i]
             for e, (i, j) in enumerate(edges):
                 pi = p[k, 3 * i : 3 * i + 3]
-                lin = J[k * m + e] @ pi
+                ex = J[k * m + e] @ pi
                 if self.coupling == "joint":
-                    lin = lin - J[k * m + e] @ p[k, 3 * j : 3 * j + 3]
-                if self.bearing_model == "joint":
-                    lin = lin + X[k][i].T @ g[k * m + e]
-                res.append(r[k * m + e] - lin)
-        objective = att + 0.5 * cp.sum_squares(cp.hstack(res)) + energy
+                    ex = ex - J[k * m + e] @ p[k, 3 * j : 3 * j + 3]
+                if self.bearing_model != "split":
+                    ex = ex + K[k * m + e] @ xv[k][i]
+                res.append(r[k * m + e] - ex)
+        objective = att + 0.5 * cp.sum_squares(cp.hstack(res)) + energy + sep_cost
         if self.terminal == "lqr":
+            # terminal cost 1/2 e_H^T M e_H with e_H = b - b* = -(stage-H residual), M = LM LM^T
             LM = cp.Parameter((3 * m, 3 * m))
             evar = cp.Variable(3 * m)
-            for e, (i, j) in enumerate(edges):
-                lin = (
-                    X[H - 1][i].T @ g[(H - 1) * m + e]
-                    - s.desired_bearings[e]
-                    + J[(H - 1) * m + e]
-                    @ (p[H - 1, 3 * i : 3 * i + 3] - p[H - 1, 3 * j : 3 * j + 3])
-                )
-                cons.append(evar[3 * e : 3 * e + 3] == lin)
+            cons.append(evar == -res[-1] if m == 1 else evar == -cp.hstack(res[-m:]))
             objective = objective + 0.5 * cp.sum_squares(LM.T @ evar)
             par["LM"] = LM
         prob = cp.Problem(cp.Minimize(objective), cons)
@@ -358,7 +424,7 @@ class ConvexMPC:
         s = self.scenario
         prog = self._program
         assert s is not None and prog is not None
-        par, eps, H, n = prog.params, s.step, self.horizon, s.n
+        par, eps, H = prog.params, s.step, self.horizon
         edges, bs = s.edges, s.desired_bearings
         par["p0"].value = state.positions.reshape(-1)
         par["pbar"].value = P[1:].reshape(-1)
@@ -371,28 +437,20 @@ class ConvexMPC:
         par["t"].set(np.trace(rel, axis1=-2, axis2=-1))
         par["vbar"].set(vbar)
         par["d"].set(eps * np.einsum("knab,knb->kna", Rk, vbar))
-        g, dist = relative_directions(P[1:], edges)  # (H, m, 3), (H, m)
-        Ri = Rk1[:, edges[:, 0]]  # nominal attitude of the measuring agent at stage k + 1
-        proj = np.eye(3) - g[..., :, None] * g[..., None, :]
-        J = np.einsum("keba,kebc->keac", Ri, proj) / dist[..., None, None]
-        if self.bearing_model == "joint":  # residual b* - X^T g - J (p_i - p_j)
-            r = np.broadcast_to(bs, g.shape).copy()
-        else:  # residual b* - Rbar^T g - J (p_i - p_j), attitude term -<C, X> separately
-            r = bs - np.einsum("keba,keb->kea", Ri, g)
+        lin_c, J, K, r = bearing_model_data(self.bearing_model, P[1:], R[1:], edges, bs, s.n)
         if self.coupling == "agent":  # fold the held neighbour into the residual
             r = r + np.einsum("keab,keb->kea", J, P[1:][:, edges[:, 1]])
-        C = np.zeros((H, n, 3, 3))
-        np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * bs[None, :, None, :])
-        par["C"].set(C)
+        par["lin"].set(lin_c)
         par["J"].set(J)
+        par["K"].set(K)
         par["r"].set(r)
-        par["g"].set(g)
         pairs = self._pairs(s)
         if len(pairs):
-            gq, dq = relative_directions(P[1:], pairs)
+            # stage k + 1 is separated along the nominal direction of stage k: at the first stage
+            # that is the current direction, so holding still (v = 0) meets the constraint
+            gq, _ = relative_directions(P[:-1], pairs)
             par["gq"].set(gq)
-            # never ask more than the nominal already has: the nominal stays feasible
-            par["dlow"].value = np.minimum(self._d_safe, dq).reshape(-1)
+            par["dsafe"].value = self._d_safe
         if self.terminal == "lqr":
             from trajopt.controllers.lqr import terminal_cost_matrix
 
@@ -520,7 +578,7 @@ class GreedyRelaxation(ConvexMPC):
 
     def __init__(
         self,
-        bearing_model: Literal["joint", "split"] = "joint",
+        bearing_model: Literal["coupled", "joint", "split"] = "coupled",
         coupling: Literal["joint", "agent"] = "joint",
         solver_options: dict[str, Any] | None = None,
     ) -> None:
