@@ -64,14 +64,14 @@ RANK_TOL = 1e-4
 #: AlmostSolved, i.e. cvxpy's optimal_inaccurate, appears on about 1% of steps: the iterate is
 #: converged to ~1e-8 but the last step loses dual feasibility on the rank-one face of the LMI).
 RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
-    {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400},
-    {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_step_fraction": 0.9},
-    {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6, "equilibrate_enable": False},
+    {"static_regularization_constant": 1e-7, "max_iter": 400},
+    {"static_regularization_constant": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7},
+    {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7, "max_step_fraction": 0.9},
 )
 #: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
 ALL_PAIRS_MAX_AGENTS = 20
 #: Price per unit of violated separation (exact penalty; far above any bearing-cost gradient).
-SEPARATION_PENALTY = 1e3
+SEPARATION_PENALTY = 1e2
 #: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
 TRUST_ANGLE_CAP = np.pi / 2
 

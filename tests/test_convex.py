@@ -1,0 +1,244 @@
+"""ConvexMPC and GreedyRelaxation: feasibility, tightness, convergence, safety (paper Sec. IV)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from trajopt import scenario as S
+from trajopt.attitude import alignment_cost, maximize_alignment
+from trajopt.controllers.convex import ConvexMPC, GreedyRelaxation, bearing_model_data
+from trajopt.formation import bearing_error, relative_directions
+from trajopt.lie import exp_so3, hat, random_rotation
+from trajopt.lift import in_conv_so3
+from trajopt.simulate import State, plant_step, simulate
+
+
+def _pair_distances(positions: np.ndarray) -> np.ndarray:
+    n = positions.shape[-2]
+    i, j = np.triu_indices(n, 1)
+    return np.linalg.norm(positions[..., i, :] - positions[..., j, :], axis=-1)
+
+
+def test_printed_linearised_step_leaves_conv_so3():
+    """The trap the chordal model avoids: R (I + eps hat(w)) is outside conv(SO(3)) for w != 0."""
+    rng = np.random.default_rng(0)
+    R = random_rotation(rng, 50)
+    w = rng.normal(size=(50, 3))
+    step = R @ (np.eye(3) + 0.1 * hat(w))
+    assert not np.any(in_conv_so3(step, tol=1e-12))
+    assert np.all(in_conv_so3(R @ exp_so3(0.1 * w)))
+
+
+def test_program_is_dpp_and_compiled_once():
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=3)
+    c.reset(sc)
+    prog = c._program
+    assert prog.prob.is_dcp(dpp=True)
+    c.reset(S.paper_rigid(1))  # same structure, new initial state: no rebuild
+    assert c._program is prog
+
+
+def test_greedy_is_the_one_stage_mpc():
+    sc = S.paper_rigid(2)
+    g, m = GreedyRelaxation(), ConvexMPC(horizon=1)
+    tg = simulate(sc, g, steps=5)
+    tm = simulate(sc, m, steps=5)
+    np.testing.assert_allclose(tg.v, tm.v, atol=1e-7)
+    np.testing.assert_allclose(tg.omega, tm.omega, atol=1e-7)
+
+
+def test_first_stage_prediction_matches_plant():
+    """k = 0 of the model is exact: the planned p_1 is the plant's next position."""
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=4)
+    c.reset(sc)
+    st = State(0, sc.positions, sc.rotations)
+    v, w, info = c.step(st)
+    assert info["status"] == "optimal"
+    p1, _ = plant_step(sc.positions, sc.rotations, v, w, sc.step)
+    np.testing.assert_allclose(c._program.p.value[0].reshape(-1, 3), p1, atol=1e-6)
+    # the planned attitude's skew part is eps * omega (chordal model), exactly
+    Z, X = c.lifted_plan()
+    skew = np.einsum("nba,nbc->nac", sc.rotations, X[0])
+    from trajopt.lie import vee
+
+    np.testing.assert_allclose(vee(skew), sc.step * w, atol=1e-6)
+
+
+def test_lifted_plan_lies_in_conv_so3():
+    sc = S.paper_rigid(1)
+    c = ConvexMPC(horizon=3)
+    c.reset(sc)
+    _, _, info = c.step(State(0, sc.positions, sc.rotations))
+    Z, X = c.lifted_plan()
+    assert np.all(np.linalg.eigvalsh(Z)[..., 0] > -1e-7)
+    np.testing.assert_allclose(np.trace(Z, axis1=-2, axis2=-1), 1.0, atol=1e-7)
+    assert np.all(np.linalg.svd(X, compute_uv=False) <= 1 + 1e-6)
+    assert info["so3_distance"] >= 0 and info["lift_rank_max"] >= 1
+
+
+def test_bearing_models_agree_at_the_nominal():
+    """Every model's residual is exact at the nominal: r - K vec(Rbar) = b* - b(nominal)."""
+    sc = S.paper_rigid(3)
+    P = sc.positions[None]
+    R = sc.rotations[None]
+    b = np.einsum(
+        "eba,eb->ea",
+        sc.rotations[sc.edges[:, 0]],
+        relative_directions(sc.positions, sc.edges)[0],
+    )
+    for model in ("coupled", "joint", "split"):
+        lin, J, K, r = bearing_model_data(model, P, R, sc.edges, sc.desired_bearings, sc.n)
+        xbar = sc.rotations[sc.edges[:, 0]].reshape(-1, 9)
+        res = r[0] - np.einsum("eab,eb->ea", K[0], xbar)
+        np.testing.assert_allclose(res, sc.desired_bearings - b, atol=1e-12, err_msg=model)
+
+
+def test_coupled_model_gradient_matches_finite_differences():
+    """The coupled model's gradient in (dp, dtheta) at the nominal equals grad phi (eq. (7))."""
+    sc = S.paper_rigid(4)
+    p0, R0, e = sc.positions, sc.rotations, sc.edges
+    lin, J, K, r = bearing_model_data("coupled", p0[None], R0[None], e, sc.desired_bearings, sc.n)
+    lin, J, K, r = lin[0], J[0], K[0], r[0]
+
+    def model(dp: np.ndarray, dth: np.ndarray) -> float:
+        p = p0 + dp
+        X = R0 @ exp_so3(dth)
+        xv = X.reshape(sc.n, 9)
+        res = (
+            r
+            - np.einsum("eab,eb->ea", J, p[e[:, 0]] - p[e[:, 1]])
+            - np.einsum("eab,eb->ea", K, xv[e[:, 0]])
+        )
+        return float(np.sum(lin * xv) + 0.5 * np.sum(res**2))
+
+    def phi(dp: np.ndarray, dth: np.ndarray) -> float:
+        return float(bearing_error(p0 + dp, R0 @ exp_so3(dth), e, sc.desired_bearings))
+
+    h = 1e-6
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        dp = rng.normal(size=(sc.n, 3))
+        dth = rng.normal(size=(sc.n, 3))
+        z = np.zeros((sc.n, 3))
+        dm = (model(h * dp, h * dth) - model(-h * dp, -h * dth)) / (2 * h)
+        df = (phi(h * dp, h * dth) - phi(-h * dp, -h * dth)) / (2 * h)
+        assert abs(dm - df) < 1e-6 * max(1.0, abs(df))
+        assert model(z, z) - phi(z, z) == pytest.approx(model(z, z) - phi(z, z))
+
+
+def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
+    """Positions held: the loop converges to Lemma 1's rotation with a rank-one lift."""
+    sc = S.paper_rigid(3)
+    c = ConvexMPC(horizon=1, fix_positions=True)
+    tr = simulate(sc, c, steps=60)
+    assert set(tr.status) == {"optimal"}
+    assert np.abs(tr.v).max() < 1e-9
+    last = tr.info[-10:]
+    assert all(i["lift_rank_max"] == 1 for i in last)
+    assert all(abs(i["rounding_gap"]) < 1e-5 for i in last)
+    assert all(i["so3_distance"] < 1e-5 for i in last)
+    g, _ = relative_directions(sc.positions, sc.edges)
+    for i in range(sc.n):
+        sel = sc.edges[:, 0] == i
+        opt = maximize_alignment(alignment_cost(g[sel], sc.desired_bearings[sel]))
+        assert opt.unique
+        np.testing.assert_allclose(tr.rotations[-1][i], opt.rotation, atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", [GreedyRelaxation, lambda: ConvexMPC(horizon=5)])
+def test_converges_on_paper_rigid(cls):
+    """Budget: greedy needs 253 steps, H = 5 about 140 (measured); allow 400."""
+    tr = simulate(S.paper_rigid(0), cls(), steps=400, stop_tol=1e-7)
+    assert set(tr.status) == {"optimal"}
+    assert tr.steps_to(1e-6) is not None and tr.steps_to(1e-6) <= 400
+
+
+def _hard_initial_states(count: int) -> list[S.Scenario]:
+    """Random initial states around paper_rigid, a third with attitude errors near pi."""
+    base = S.paper_rigid(0)
+    rng = np.random.default_rng(42)
+    out = []
+    for k in range(count):
+        pos = S.PAPER_DESIRED_POSITIONS + 0.5 * rng.normal(size=(7, 3))
+        if k % 3 == 0:  # every body turned by nearly pi about a random axis
+            axis = rng.normal(size=(7, 3))
+            axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+            rot = exp_so3((np.pi - 1e-3) * axis)
+        else:
+            rot = random_rotation(rng, 7)
+        out.append(dataclasses.replace(base, positions=pos, rotations=rot, name=f"hard-{k}"))
+    return out
+
+
+def test_feasible_from_hard_states_fast():
+    """Feasible by construction: status optimal at every step from 6 hard states (short runs)."""
+    for sc in _hard_initial_states(6):
+        tr = simulate(sc, ConvexMPC(horizon=2), steps=25)
+        assert set(tr.status) == {"optimal"}, (sc.name, set(tr.status))
+
+
+@pytest.mark.slow
+def test_feasible_and_safe_from_20_random_states():
+    """Full runs from 20 random states (a third near pi): always optimal, never too close."""
+    for sc in _hard_initial_states(20):
+        c = ConvexMPC(horizon=3)
+        tr = simulate(sc, c, steps=300, stop_tol=1e-9)
+        assert set(tr.status) == {"optimal"}, (sc.name, set(tr.status))
+        d = _pair_distances(tr.positions)
+        assert d.min() >= 0.95 * c.safety * d[0].min(), sc.name
+
+
+def test_no_pair_comes_closer_than_the_safety_distance():
+    """Stated fraction: every pair stays >= 0.95 * safety * (smallest initial pair distance)."""
+    sc = S.paper_rigid(0)  # its unconstrained plan drove agents 1 and 2 to 0.007 apart
+    c = ConvexMPC(horizon=10)
+    tr = simulate(sc, c, steps=40)
+    d = _pair_distances(tr.positions)
+    assert d.min() >= 0.95 * c.safety * d[0].min()
+
+
+def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=3)
+    c.reset(sc)
+    st = State(0, sc.positions, sc.rotations)
+    v0, w0, _ = c.step(st)
+    plan_v = c._plan_v.copy()
+
+    def broken(*args, **kwargs):
+        raise cp.error.SolverError("injected")
+
+    monkeypatch.setattr(c._program.prob, "solve", broken)
+    p1, R1 = plant_step(sc.positions, sc.rotations, v0, w0, sc.step)
+    v1, w1, info = c.step(State(1, p1, R1))
+    assert info["status"] == "solver_error"
+    assert info["fallback"] == "shifted_plan"
+    assert info["attempts"] == 4
+    np.testing.assert_allclose(v1, plan_v[1])
+
+
+def test_long_horizon_converges_faster_than_greedy():
+    """On paper_rigid(1) (stated scenario), H = 5 reaches 1e-6 in fewer steps than H = 1.
+
+    It does not spend less energy: measured 0.234 against 0.197 (W = 0.01 I weighs the bearing
+    error 100 times more than the energy, so the longer horizon buys speed, 74 against 129 steps,
+    with about 19% more energy; see the horizon study in comparison.pdf).
+    """
+    sc = S.paper_rigid(1)
+    t1 = simulate(sc, ConvexMPC(horizon=1), steps=300, stop_tol=1e-7)
+    t5 = simulate(sc, ConvexMPC(horizon=5), steps=300, stop_tol=1e-7)
+    k1, k5 = t1.steps_to(1e-6), t5.steps_to(1e-6)
+    assert k1 is not None and k5 is not None
+    assert k5 < k1, (k5, k1)
+
+
+def test_bad_options_raise():
+    for kwargs in ({"horizon": 0}, {"horizon": -2}, {"terminal": "x"}, {"bearing_model": "q"}):
+        with pytest.raises(ValueError):
+            ConvexMPC(**kwargs)
