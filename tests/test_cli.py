@@ -1,0 +1,300 @@
+"""The ``trajopt`` command line: every subcommand runs, --help works, and every bad input gives
+exit status 2 with exactly one ``error:`` line on stderr and no traceback."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trajopt.cli import main
+from trajopt.controllers import BearingGradient
+from trajopt.scenario import dumps_toml, paper_rigid
+from trajopt.simulate import Trajectory, simulate
+
+ENV = {**os.environ, "MPLBACKEND": "Agg"}
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "trajopt.cli", *args],
+        cwd=cwd,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def call(capsys, *args: str) -> tuple[int, str, str]:
+    rc = main(list(args))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture
+def scenario_file(tmp_path) -> Path:
+    return paper_rigid(4).save(tmp_path / "scen.toml")
+
+
+# ---------------------------------------------------------------------- subcommands run
+@pytest.mark.parametrize("command", [None, "simulate", "compare", "sweep", "report"])
+def test_help(capsys, command):
+    args = ["--help"] if command is None else [command, "--help"]
+    rc, out, err = call(capsys, *args)
+    assert rc == 0 and err == ""
+    assert out.startswith("usage: trajopt" + ("" if command is None else f" {command}"))
+    expected = {
+        None: ["simulate", "compare", "sweep", "report"],
+        "simulate": ["--scenario", "--controller", "--horizon", "--steps", "--seed", "--out",
+                     "--stop-tol"],
+        "compare": ["--controllers", "--horizon", "--out"],
+        "sweep": ["--config", "--jobs", "--scheduler", "dask", "resume"],
+        "report": ["--quick", "reports/"],
+    }[command]  # fmt: skip
+    for word in expected:
+        assert word in out, word
+
+
+def test_simulate_subprocess_writes_outputs(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("simulate", "--scenario", "paper-rigid", "--controller", "gradient",
+                "--steps", "15", "--seed", "2", "--out", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    words = ["scenario", "paper-rigid (seed 2)", "n = 7", "m = 20", "rigid", "gradient"]
+    words += ["15 of 15", "initial", "final", "energy", "total", "median", "failures     0"]
+    for word in words:
+        assert word in r.stdout, word
+    assert len(r.stdout.splitlines()) <= 24  # one screen
+    traj = Trajectory.load(out / "trajectory.npz")
+    summary = json.loads((out / "summary.json").read_text())
+    oracle = simulate(paper_rigid(2), BearingGradient(), steps=15)
+    assert traj.n_steps == 15 and summary["steps_run"] == 15
+    np.testing.assert_allclose(traj.positions, oracle.positions, rtol=0, atol=1e-15)
+    assert summary["final_error"] == oracle.final_error == traj.final_error
+    assert summary["energy"] == pytest.approx(oracle.cost_energy, rel=1e-15)
+    assert summary["failures"] == 0 and summary["failed_steps"] == []
+    assert summary["status_counts"] == {"optimal": 15}
+
+
+def test_simulate_figures(tmp_path, capsys):
+    pytest.importorskip("trajopt.plots")
+    rc, out, _ = call(capsys, "simulate", "--scenario", "random-rigid-4", "--controller",
+                      "gradient", "--steps", "10", "--out", str(tmp_path))  # fmt: skip
+    assert rc == 0
+    figures = [p for p in tmp_path.iterdir() if p.suffix in (".png", ".pdf", ".svg")]
+    assert figures, "save_trajectory_figures wrote nothing"
+
+
+def test_simulate_file_scenario_and_stop_tol(capsys, scenario_file):
+    rc, out, err = call(capsys, "simulate", "--scenario", str(scenario_file), "--controller",
+                        "gradient", "--steps", "400", "--stop-tol", "1e-3")  # fmt: skip
+    assert rc == 0, err
+    oracle = simulate(paper_rigid(4), BearingGradient(), steps=400, stop_tol=1e-3)
+    assert oracle.stop_reason == "converged"
+    assert f"{oracle.n_steps} of 400 (stop: converged)" in out
+
+
+def test_non_rigid_warning_is_one_line(capsys):
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper", "--controller", "gradient",
+                        "--steps", "3")  # fmt: skip
+    assert rc == 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: ")
+    assert "not infinitesimally bearing rigid" in lines[0] and "deficit 23" in lines[0]
+    assert "NOT bearing rigid" in out
+
+
+def test_compare_writes_table_and_csv(tmp_path, capsys):
+    rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
+                        "gradient", "--steps", "12", "--out", str(tmp_path))  # fmt: skip
+    assert rc == 0, err
+    assert "controller" in out and "final err" in out
+    with open(tmp_path / "compare.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["controller"] for r in rows] == ["gradient"]
+    traj = Trajectory.load(tmp_path / "trajectory-gradient.npz")
+    assert float(rows[0]["final_error"]) == traj.final_error
+
+
+def test_compare_gradient_and_lqr(tmp_path, capsys):
+    pytest.importorskip("trajopt.controllers.lqr")
+    rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
+                        "gradient,lqr", "--steps", "3", "--out", str(tmp_path))  # fmt: skip
+    assert rc == 0, err
+    assert "lqr" in out
+    with open(tmp_path / "compare.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [row["controller"] for row in rows] == ["gradient", "lqr"]
+    assert all(row["steps_run"] == "3" for row in rows)
+
+
+def test_sweep_subcommand_and_resume(tmp_path, capsys):
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(
+        '[sweep]\nname = "cli"\nscenarios = ["random-rigid-4"]\nseeds = [0, 1]\n'
+        'controllers = ["gradient"]\nsteps = 10\n'
+    )
+    out = tmp_path / "o"
+    rc, text, err = call(capsys, "sweep", "--config", str(cfg), "--out", str(out))
+    assert rc == 0, err
+    assert "2 runs (2 computed, 0 already done, 0 failed)" in text
+    assert (out / "results.csv").is_file()
+    rc, text, _ = call(capsys, "sweep", "--config", str(cfg), "--out", str(out))
+    assert rc == 0 and "(0 computed, 2 already done" in text
+
+
+def test_sweep_default_out_dir(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.toml").write_text(
+        '[sweep]\nscenarios = ["random-rigid-3"]\ncontrollers = ["gradient"]\nsteps = 3\n'
+    )
+    rc, _, err = call(capsys, "sweep", "--config", "s.toml")
+    assert rc == 0, err
+    assert (tmp_path / "sweeps" / "s" / "runs" / "random-rigid-3__s0__gradient.json").is_file()
+
+
+def test_report_calls_build(tmp_path, capsys, monkeypatch):
+    """The subcommand hands its options to trajopt.report.build (stubbed: the real one is slow)."""
+    calls = []
+
+    def build(out_dir, quick, progress=True):
+        calls.append((out_dir, quick, progress))
+        return [Path(out_dir) / "comparison.pdf"]
+
+    monkeypatch.setitem(sys.modules, "trajopt.report", types.SimpleNamespace(build=build))
+    rc, out, err = call(capsys, "report", "--quick", "--out", str(tmp_path))
+    assert rc == 0, err
+    assert calls == [(tmp_path, True, False)]
+    assert "comparison.pdf" in out
+    rc, _, _ = call(capsys, "report")
+    assert calls[-1] == (Path("reports"), False, False)
+
+
+@pytest.mark.slow
+def test_report_quick_real(tmp_path):
+    pytest.importorskip("trajopt.report")
+    r = run_cli("report", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "paper-reproduction.pdf").is_file()
+    assert (tmp_path / "comparison.pdf").is_file()
+
+
+def test_keyboard_interrupt(capsys, monkeypatch):
+    import trajopt.simulate
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trajopt.simulate, "simulate", interrupted)
+    rc, _, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller", "gradient")
+    assert rc == 130 and err == "error: interrupted\n"
+
+
+# ---------------------------------------------------------------------- bad input
+def _bad_files(tmp: Path) -> dict[str, Path]:
+    d = paper_rigid(0).to_dict()
+    good = dumps_toml(d)
+    d["rotations"][1] = (-np.array(d["rotations"][1])).tolist()  # det = -1
+    head = '[sweep]\nscenarios = ["paper"]\n'
+    files = {
+        "malformed": "positions = [[0.0, 0.0\n",
+        "wrongtype": good.replace("steps = 300", 'steps = "many"'),
+        "reflection": dumps_toml(d),
+        "cfg_malformed": "[sweep\n",
+        "cfg_wrongtype": head + 'controllers = ["gradient"]\nseeds = "0"\n',
+        "cfg_unknown": head + 'controllers = ["gradient"]\ncolor = 1\n',
+        "cfg_controller": head + 'controllers = ["gradient", "pid"]\n',
+        "cfg_horizon": head + 'controllers = ["mpc"]\nhorizons = [-2]\n',
+    }
+    out = {}
+    for name, text in files.items():
+        out[name] = tmp / f"{name}.toml"
+        out[name].write_text(text)
+    (tmp / "adir.toml").mkdir()
+    out["dir"] = tmp / "adir.toml"
+    return out
+
+
+SIM = ["simulate", "--controller", "gradient", "--scenario"]
+BAD = [
+    # (argv, words the one line must contain)
+    ([*SIM, "{tmp}/missing.toml"], ["missing.toml", "no such file"]),
+    ([*SIM, "{malformed}"], ["malformed.toml", "malformed TOML"]),
+    ([*SIM, "{wrongtype}"], ["wrongtype.toml", "'steps'", "int"]),
+    ([*SIM, "{reflection}"], ["reflection.toml", "agent 1 is a reflection", "det = -1"]),
+    ([*SIM, "{dir}"], ["adir.toml", "cannot read"]),
+    ([*SIM, "nonsense"], ["unknown scenario 'nonsense'"]),
+    ([*SIM, "random-rigid-2"], ["n must be an integer >= 3"]),
+    (["simulate", "--scenario", "paper", "--controller", "pid"], ["unknown controller 'pid'"]),
+    (["simulate", "--scenario", "paper-rigid"], ["--controller", "required"]),
+    ([*SIM, "paper-rigid", "--horizon", "0"], ["--horizon", "horizon must be >= 1, got 0"]),
+    ([*SIM, "paper-rigid", "--horizon", "-3"], ["--horizon", ">= 1, got -3"]),
+    ([*SIM, "paper-rigid", "--horizon", "two"], ["--horizon", "integer"]),
+    ([*SIM, "paper-rigid", "--horizon", "5"], ["controller 'gradient' takes no horizon"]),
+    ([*SIM, "paper-rigid", "--steps", "-5"], ["--steps", "steps must be >= 1, got -5"]),
+    ([*SIM, "paper-rigid", "--seed", "-1"], ["--seed", ">= 0"]),
+    ([*SIM, "paper-rigid", "--stop-tol", "nan"], ["--stop-tol", "finite"]),
+    ([*SIM, "paper-rigid", "--bogus"], ["unrecognized arguments: --bogus"]),
+    ([*SIM, "paper", "--out", "{malformed}/sub"], ["malformed.toml/sub", "Not a directory"]),
+    (["compare", "--scenario", "paper", "--controllers", "gradient,pid"], ["controller 'pid'"]),
+    (["compare", "--scenario", "paper", "--controllers", "gradient,"], ["empty name"]),
+    (["compare", "--scenario", "paper", "--controllers", "gradient,gradient"], ["given twice"]),
+    (["compare", "--scenario", "paper", "--controllers", "gradient", "--horizon", "3"],
+     ["--horizon", "takes a horizon"]),
+    (["sweep", "--config", "{tmp}/absent.toml"], ["absent.toml", "no such file"]),
+    (["sweep", "--config", "{cfg_malformed}"], ["cfg_malformed.toml", "malformed TOML"]),
+    (["sweep", "--config", "{cfg_wrongtype}"], ["cfg_wrongtype.toml", "'seeds'", "list"]),
+    (["sweep", "--config", "{cfg_unknown}"], ["cfg_unknown.toml", "unknown key 'color'"]),
+    (["sweep", "--config", "{cfg_controller}"], ["cfg_controller.toml", "controller 'pid'"]),
+    (["sweep", "--config", "{cfg_horizon}"], ["cfg_horizon.toml", "'horizons'", ">= 1"]),
+    (["sweep", "--config", "{cfg_unknown}", "--jobs", "0"], ["--jobs", ">= 1"]),
+    (["sweep", "--config", "x.toml", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
+    (["report", "--quick", "--pages", "3"], ["unrecognized arguments"]),
+    (["frobnicate"], ["invalid choice: 'frobnicate'"]),
+    ([], ["required", "COMMAND"]),
+]  # fmt: skip
+
+
+def _expand(argv: list[str], files: dict[str, Path], tmp: Path) -> list[str]:
+    return [a.format(tmp=tmp, **files) for a in argv]
+
+
+@pytest.mark.parametrize(("argv", "words"), BAD, ids=[" ".join(a) or "(none)" for a, _ in BAD])
+def test_bad_input_is_one_error_line(tmp_path, capsys, argv, words):
+    files = _bad_files(tmp_path)
+    rc, out, err = call(capsys, *_expand(argv, files, tmp_path))
+    assert rc == 2, (rc, err)
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: ")
+    assert "Traceback" not in err
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--scenario", "{wrongtype}", "--controller", "gradient"],
+        ["simulate", "--scenario", "paper", "--controller", "gradient", "--horizon", "-1"],
+        ["sweep", "--config", "{cfg_controller}"],
+        ["simulate", "--nope"],
+    ],
+)
+def test_bad_input_subprocess(tmp_path, argv):
+    """The same through the real interpreter: status 2, one line, no traceback."""
+    files = _bad_files(tmp_path)
+    r = run_cli(*_expand(argv, files, tmp_path))
+    assert r.returncode == 2
+    assert r.stdout == ""
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr

@@ -1,0 +1,504 @@
+"""The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep`` and ``report``.
+
+Bad input (a missing or malformed file, a wrong type in a TOML key, an unknown scenario or
+controller, a bad number, an unknown option) prints exactly one line ``error: ...`` on stderr and
+exits with status 2, never a traceback. Python warnings (for example a non-rigid scenario) print
+as one ``warning: ...`` line each. Ctrl-C prints ``error: interrupted`` and exits with 130; an
+interrupted sweep says how many runs finished and exits with 128 + the signal number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from trajopt.controllers import CONTROLLERS
+
+EXIT_USAGE = 2
+EXIT_FAILURE = 1
+
+
+class UsageError(Exception):
+    """Bad command-line input; printed as one ``error:`` line, exit status 2."""
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser that raises instead of printing usage and exiting."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ---------------------------------------------------------------------- argument types
+def _int_at_least(low: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{what} must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"jobs must be an integer, got {text!r}") from None
+    if value < 1 and value != -1:
+        raise argparse.ArgumentTypeError(f"jobs must be >= 1, or -1 for all cores, got {value}")
+    return value
+
+
+def _tolerance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"tolerance must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"tolerance must be finite and >= 0, got {text}")
+    return value
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario",
+        required=True,
+        metavar="NAME|FILE.toml",
+        help="paper, paper-rigid, random-rigid-N (N >= 3 agents) or a scenario TOML file",
+    )
+    p.add_argument(
+        "--seed",
+        type=_int_at_least(0, "seed"),
+        default=0,
+        help="seed of a built-in scenario's random initial state (default 0; a file has its own)",
+    )
+    p.add_argument(
+        "--steps",
+        type=_int_at_least(1, "steps"),
+        default=None,
+        help="closed-loop steps (default: the scenario's own, 300 for the built-ins)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=_int_at_least(1, "horizon"),
+        default=None,
+        help="prediction horizon of mpc and ipopt (default: the controller's own)",
+    )
+    p.add_argument(
+        "--stop-tol",
+        type=_tolerance,
+        default=None,
+        metavar="T",
+        help="stop early once the bearing error is below T",
+    )
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="write results here")
+    _add_progress(p)
+
+
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="show progress bars (default: only when stderr is a terminal)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``trajopt`` and its subcommands."""
+    parser = _Parser(
+        prog="trajopt",
+        description="Bearing formation control of rigid bodies on SE(3): closed-loop "
+        "simulations, controller comparisons, parallel sweeps and PDF reports.",
+    )
+    from trajopt import __version__
+
+    parser.add_argument("--version", action="version", version=f"trajopt {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    names = ", ".join(CONTROLLERS)
+
+    p = sub.add_parser(
+        "simulate",
+        help="run one controller on one scenario",
+        description="Run one controller in closed loop on one scenario, print a one-screen "
+        "summary and, with --out, save trajectory.npz, summary.json and the figures.",
+    )
+    _add_scenario_args(p)
+    p.add_argument("--controller", required=True, metavar="NAME", help=f"one of {names}")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "compare",
+        help="several controllers on one scenario",
+        description="Run several controllers on the same scenario; print one table and, with "
+        "--out, write compare.csv, one trajectory file per controller and one figure set. "
+        "--horizon applies to the controllers that take one (mpc, ipopt).",
+    )
+    _add_scenario_args(p)
+    p.add_argument(
+        "--controllers",
+        required=True,
+        metavar="A,B,...",
+        help=f"comma-separated controllers from {names}",
+    )
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser(
+        "sweep",
+        help="a grid of scenarios x seeds x controllers x horizons, in parallel",
+        description="Run a study from a TOML configuration ([sweep] with scenarios, seeds, "
+        "controllers, horizons, steps, stop_tol, save_trajectories; see examples/"
+        "sweep-small.toml). Every finished run is saved at once in DIR/runs/; running the same "
+        "command again resumes and computes only what is missing. Results: DIR/results.csv.",
+    )
+    p.add_argument("--config", required=True, type=Path, metavar="FILE.toml", help="the study")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=1,
+        metavar="J",
+        help="parallel local processes (joblib/loky; default 1 = in-process, -1 = all cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask cluster, e.g. tcp://HOST:8786 (start one with 'dask scheduler' and "
+        "'dask worker tcp://HOST:8786'; DIR must be on a filesystem the workers share)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="output (default sweeps/NAME)"
+    )
+    p.add_argument("--retry-failed", action="store_true", help="recompute runs recorded as failed")
+    _add_progress(p)
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "report",
+        help="write paper-reproduction.pdf and comparison.pdf",
+        description="Write paper-reproduction.pdf, comparison.pdf and the raw numbers as CSV "
+        "files into DIR. --quick uses smaller grids (same sections).",
+    )
+    p.add_argument("--quick", action="store_true", help="smaller grids, a few minutes")
+    p.add_argument(
+        "--out", type=Path, default=Path("reports"), metavar="DIR", help="default reports/"
+    )
+    _add_progress(p)
+    p.set_defaults(func=cmd_report)
+    return parser
+
+
+# ---------------------------------------------------------------------- helpers
+def _progress(args: argparse.Namespace) -> bool:
+    return sys.stderr.isatty() if args.progress is None else bool(args.progress)
+
+
+def _load_scenario(args: argparse.Namespace):
+    from trajopt.scenario import load, named
+    from trajopt.sweep import is_scenario_file
+
+    value = args.scenario
+    if is_scenario_file(value):
+        return load(value)
+    return named(value, args.seed)
+
+
+def _make_controller(name: str, horizon: int | None):
+    from trajopt.controllers import make_controller
+    from trajopt.sweep import HORIZON_CONTROLLERS
+
+    if name not in CONTROLLERS:
+        raise UsageError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
+    if horizon is not None and name not in HORIZON_CONTROLLERS:
+        raise UsageError(
+            f"--horizon: controller '{name}' takes no horizon "
+            f"(only {', '.join(HORIZON_CONTROLLERS)} do)"
+        )
+    return make_controller(name, horizon)
+
+
+def _save_figures(trajectories: list, scenario, out: Path) -> list[Path]:
+    try:
+        plots = importlib.import_module("trajopt.plots")
+    except ModuleNotFoundError as exc:
+        if exc.name != "trajopt.plots":
+            raise
+        warnings.warn("figures skipped: trajopt.plots is not available", stacklevel=2)
+        return []
+    return list(plots.save_trajectory_figures(trajectories, scenario, out))
+
+
+def _fmt(x: Any, spec: str = ".3e") -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def _summary(traj, scenario, horizon: int | None = None) -> dict[str, Any]:
+    from trajopt.sweep import summarize
+
+    s = summarize(traj, scenario)
+    failed = [{"step": k, "status": str(st)} for k, st in enumerate(traj.status) if st != "optimal"]
+    return {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "controller": traj.controller,
+        "horizon": horizon,
+        "rigidity": scenario.rigidity().summary(),
+        **s,
+        "status_counts": json.loads(s["status_counts"]),
+        "failed_steps": failed,
+    }
+
+
+def _print_summary(d: dict[str, Any], requested: int) -> None:
+    ms = 1e3
+    seed = "" if d["seed"] is None else f" (seed {d['seed']})"
+    to6 = d["steps_to_1e-6"]
+    lines = [
+        f"scenario     {d['scenario']}{seed}: n = {d['n']} agents, m = {d['m']} edges",
+        f"rigidity     {d['rigidity']}",
+        f"controller   {d['controller']}"
+        + ("" if d["horizon"] is None else f" (horizon {d['horizon']})"),
+        f"steps        {d['steps_run']} of {requested} (stop: {d['stop_reason']})",
+        f"bearing err  initial {_fmt(d['initial_error'])}, final {_fmt(d['final_error'])}, "
+        f"below 1e-6 {'never' if to6 is None else f'at step {to6}'}",
+        f"cost         energy {_fmt(d['energy'])}, total {_fmt(d['total_cost'])} (eq. (17))",
+    ]
+    if d["median_solve_s"] is not None:
+        lines.append(
+            f"solve time   median {d['median_solve_s'] * ms:.3g} ms, "
+            f"max {d['max_solve_s'] * ms:.3g} ms per step"
+        )
+    counts = ", ".join(f"{k} {v}" for k, v in d["status_counts"].items()) or "-"
+    lines.append(f"failures     {d['failures']} of {d['steps_run']} steps (statuses: {counts})")
+    failed = d["failed_steps"]
+    if failed:
+        shown = ", ".join(f"{f['step']}: {f['status']}" for f in failed[:8])
+        more = f", ... ({len(failed) - 8} more)" if len(failed) > 8 else ""
+        lines.append(f"failed steps {shown}{more}")
+    print("\n".join(lines))
+
+
+# ---------------------------------------------------------------------- subcommands
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from trajopt.simulate import simulate
+
+    # cheap checks first, so that a bad option is the only line printed
+    controller = _make_controller(args.controller, args.horizon)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+    scenario = _load_scenario(args)
+    steps = scenario.steps if args.steps is None else args.steps
+    traj = simulate(
+        scenario, controller, steps=steps, stop_tol=args.stop_tol, progress=_progress(args)
+    )
+    summary = _summary(traj, scenario, getattr(controller, "horizon", None))
+    _print_summary(summary, steps)
+    if args.out is not None:
+        from trajopt.sweep import atomic_write_text
+
+        traj.save(args.out / "trajectory.npz")
+        atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=1))
+        figures = _save_figures([traj], scenario, args.out)
+        print(f"saved        {args.out}/trajectory.npz, summary.json, {len(figures)} figures")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from trajopt.simulate import simulate
+    from trajopt.sweep import COLUMNS, HORIZON_CONTROLLERS, write_results_csv
+
+    names = [c.strip() for c in args.controllers.split(",")]
+    for c in names:
+        if not c:
+            raise UsageError(f"--controllers: empty name in '{args.controllers}'")
+        if c not in CONTROLLERS:
+            raise UsageError(
+                f"--controllers: unknown controller '{c}' (choose {', '.join(CONTROLLERS)})"
+            )
+    dup = {c for c in names if names.count(c) > 1}
+    if dup:
+        raise UsageError(f"--controllers: '{sorted(dup)[0]}' given twice")
+    if args.horizon is not None and not any(c in HORIZON_CONTROLLERS for c in names):
+        raise UsageError(
+            f"--horizon: none of {', '.join(names)} takes a horizon "
+            f"(only {', '.join(HORIZON_CONTROLLERS)} do)"
+        )
+    controllers = [
+        _make_controller(c, args.horizon if c in HORIZON_CONTROLLERS else None) for c in names
+    ]
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+    scenario = _load_scenario(args)
+    steps = scenario.steps if args.steps is None else args.steps
+    trajs, rows = [], []
+    for name, ctrl in zip(names, controllers, strict=True):
+        traj = simulate(
+            scenario, ctrl, steps=steps, stop_tol=args.stop_tol, progress=_progress(args)
+        )
+        s = _summary(traj, scenario)
+        h = args.horizon if name in HORIZON_CONTROLLERS else None
+        rows.append(
+            {
+                "id": name if h is None else f"{name}__H{h}",
+                "scenario": scenario.name,
+                "seed": scenario.seed,
+                "controller": name,
+                "horizon": h,
+                "status": "ok",
+                "steps": steps,
+                "stop_tol": args.stop_tol,
+                **{k: v for k, v in s.items() if k in COLUMNS or k.startswith("mean_")},
+                "status_counts": json.dumps(s["status_counts"]),
+            }
+        )
+        trajs.append(traj)
+    rep = scenario.rigidity()
+    print(f"scenario {scenario.name}: n = {scenario.n}, m = {scenario.m}; {rep.summary()}")
+    header = (
+        "controller",
+        "steps",
+        "stop",
+        "final err",
+        "to 1e-6",
+        "energy",
+        "cost",
+        "med ms",
+        "fail",
+    )
+    table = [header]
+    for r in rows:
+        med = r["median_solve_s"]
+        table.append(
+            (
+                r["id"],
+                str(r["steps_run"]),
+                r["stop_reason"].split(":")[0],
+                _fmt(r["final_error"], ".2e"),
+                _fmt(r["steps_to_1e-6"]),
+                _fmt(r["energy"], ".4g"),
+                _fmt(r["total_cost"], ".4g"),
+                "-" if med is None else f"{med * 1e3:.3g}",
+                str(r["failures"]),
+            )
+        )
+    widths = [max(len(row[k]) for row in table) for k in range(len(header))]
+    for row in table:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip())
+    if args.out is not None:
+        write_results_csv(args.out / "compare.csv", rows)
+        for r, traj in zip(rows, trajs, strict=True):
+            traj.save(args.out / f"trajectory-{r['id']}.npz")
+        figures = _save_figures(trajs, scenario, args.out)
+        print(f"saved {args.out}/compare.csv, {len(trajs)} trajectories, {len(figures)} figures")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from trajopt.sweep import load_config, run_sweep
+
+    config = load_config(args.config)
+    res = run_sweep(
+        config,
+        out_dir=args.out,
+        jobs=args.jobs,
+        scheduler=args.scheduler,
+        progress=None if args.progress is None else args.progress,
+        retry_failed=args.retry_failed,
+    )
+    total = len(res.results)
+    print(
+        f"sweep '{config.name}': {total} runs ({len(res.computed)} computed, "
+        f"{len(res.skipped)} already done, {len(res.failed)} failed); results in {res.csv}"
+    )
+    by_id = {r["id"]: r for r in res.results}
+    for rid in res.failed[:10]:
+        print(f"  failed {rid}: {by_id[rid]['status']}")
+    if res.failed:
+        warnings.warn(
+            f"{len(res.failed)} of {total} runs failed (see the status column; "
+            "--retry-failed recomputes them)",
+            stacklevel=1,
+        )
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    try:
+        report = importlib.import_module("trajopt.report")
+    except ModuleNotFoundError as exc:
+        if exc.name != "trajopt.report":
+            raise
+        print("error: the report module (trajopt.report) is not available", file=sys.stderr)
+        return EXIT_FAILURE
+    paths = report.build(args.out, args.quick, progress=_progress(args))
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
+# ---------------------------------------------------------------------- entry point
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {_one_line(str(message))}", file=sys.stderr)
+
+
+def _describe_os_error(exc: OSError) -> str:
+    if exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``trajopt`` command line; return the exit status."""
+    from trajopt.sweep import SweepError, SweepInterrupted
+
+    parser = build_parser()
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            args = parser.parse_args(argv)
+            return int(args.func(args))
+        except SystemExit as exc:  # --help and --version
+            code = exc.code
+            return code if isinstance(code, int) else (0 if code is None else EXIT_FAILURE)
+        except UsageError as exc:
+            print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_USAGE
+        except SweepInterrupted as exc:
+            print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+            return 128 + exc.signum
+        except SweepError as exc:
+            print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_FAILURE
+        except KeyboardInterrupt:
+            print("error: interrupted", file=sys.stderr)
+            return 130
+        except ValueError as exc:  # ScenarioError, config errors, tomllib.TOMLDecodeError
+            print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_USAGE
+        except OSError as exc:
+            print(f"error: {_one_line(_describe_os_error(exc))}", file=sys.stderr)
+            return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
