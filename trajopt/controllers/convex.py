@@ -36,7 +36,11 @@ exact plant (at the first step: the current state held):
   ``1/2 e_H^T M e_H`` with ``M`` from the LQR Riccati solution (:mod:`trajopt.controllers.lqr`).
 
 The problem is written once as a DPP-parametrised cvxpy problem (compiled once per scenario
-structure, re-solved with new parameter values) and solved by Clarabel.
+structure, re-solved with new parameter values) and solved by Clarabel: that is the readable
+reference, ``backend="cvxpy"``. The default ``backend="fast"`` (:mod:`trajopt.controllers.fast`)
+solves the same program, assembled directly in Clarabel's standard form with a fixed sparsity
+pattern and Clarabel's in-place data updates; ``tests/test_fast.py`` checks that both give the
+same plans.
 """
 
 from __future__ import annotations
@@ -49,9 +53,11 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.controllers import fast
+from trajopt.controllers.fast import StepData
 from trajopt.formation import relative_directions
 from trajopt.lie import hat, vee
-from trajopt.lift import basis, project
+from trajopt.lift import basis, lift_of, project
 from trajopt.scenario import Scenario
 from trajopt.simulate import State, plant_step
 
@@ -61,13 +67,20 @@ Array = np.ndarray
 #: solution keeps eigenvalues of order sqrt(tolerance) ~ 1e-5 on a rank-one face).
 RANK_TOL = 1e-4
 #: Safer Clarabel settings tried in turn when a solve does not end "optimal" (Clarabel's
-#: AlmostSolved, i.e. cvxpy's optimal_inaccurate, appears on about 1% of steps: the iterate is
-#: converged to ~1e-8 but the last step loses dual feasibility on the rank-one face of the LMI).
+#: AlmostSolved, i.e. cvxpy's optimal_inaccurate: the iterate is converged to ~1e-8 but the last
+#: step loses dual feasibility on the rank-one face of the LMI).
 RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
     {"static_regularization_constant": 1e-7, "max_iter": 400},
     {"static_regularization_constant": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7},
     {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7, "max_step_fraction": 0.9},
 )
+#: Clarabel settings of every attempt (both backends), under ``solver_options`` and the retries.
+#: Clarabel's equilibration stalls this model at a relative gap of about 4e-7 (AlmostSolved on
+#: most steps of paper_rigid, for cvxpy's canonical form and for the fast backend's alike);
+#: without it the same solver reaches Solved at its default 1e-8 tolerances in 15-20 iterations.
+#: QDLDL rather than the "auto" choice, which picks faer with two threads from about 10^5 KKT
+#: nonzeros on and was 1.5-3 times slower on a 2-core machine (n = 30..100 agents, H = 5).
+CLARABEL_SETTINGS: dict[str, Any] = {"equilibrate_enable": False, "direct_solve_method": "qdldl"}
 #: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
 ALL_PAIRS_MAX_AGENTS = 20
 #: Price per unit of violated separation (exact penalty; far above any bearing-cost gradient).
@@ -112,6 +125,8 @@ class _Program:
     w: cp.Variable  # (H, 3n)
     p: cp.Variable  # (H, 3n), stage k+1
     params: dict[str, Any]
+    sigma: cp.Variable | None = None  # (H * pairs,) separation slacks
+    e: cp.Variable | None = None  # (3m,) terminal bearing error, with terminal="lqr"
 
 
 def nominal_rollout(
@@ -127,18 +142,8 @@ def nominal_rollout(
     return P, R
 
 
-def _vee_of_rt(R: Array) -> Array:
-    """Matrices ``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec)."""
-    T = np.zeros(R.shape[:-2] + (9, 9))  # vec(R^T X) = T vec(X): (R^T X)_ab = sum_c R_ca X_cb
-    for a in range(3):
-        for b in range(3):
-            for c in range(3):
-                T[..., 3 * a + b, 3 * c + b] = R[..., c, a]
-    S = np.zeros((3, 9))  # vee of the skew part of a row-major 3 x 3
-    for row, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):
-        S[row, 3 * a + b] += 0.5
-        S[row, 3 * b + a] -= 0.5
-    return S @ T
+#: ``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec); one implementation.
+_vee_of_rt = fast.vee_of_rt
 
 
 def bearing_model_data(
@@ -215,7 +220,11 @@ class ConvexMPC:
     fix_positions : bool
         Hold ``v = 0`` (attitude-only problem; with ``horizon=1`` this is Lemma 1 plus dynamics).
     solver_options : dict, optional
-        Extra keyword arguments for Clarabel.
+        Extra keyword arguments for Clarabel (settings names, e.g. ``max_iter``).
+    backend : {"fast", "cvxpy"}
+        ``"fast"``: the program assembled directly for Clarabel with a fixed sparsity pattern and
+        in-place data updates (:mod:`trajopt.controllers.fast`); ``"cvxpy"``: the DPP cvxpy
+        reference. Same model, same retries (:data:`RETRY_SETTINGS`), fallback and ``info`` keys.
     """
 
     name = "mpc"
@@ -230,7 +239,11 @@ class ConvexMPC:
         trust_radius: float = 0.25,
         safety: float = 0.3,
         solver_options: dict[str, Any] | None = None,
+        backend: Literal["fast", "cvxpy"] = "fast",
     ) -> None:
+        if backend not in ("fast", "cvxpy"):
+            raise ValueError(f"backend must be 'fast' or 'cvxpy', got {backend!r}")
+        self.backend = backend
         if not trust_radius > 0:
             raise ValueError(f"trust_radius must be positive, got {trust_radius!r}")
         self.trust_radius = float(trust_radius)
@@ -254,8 +267,14 @@ class ConvexMPC:
             )
         self.bearing_model = bearing_model
         self.solver_options = dict(solver_options or {})
+        import clarabel
+
+        known = clarabel.DefaultSettings()
+        for key in self.solver_options:
+            if not hasattr(known, key):
+                raise ValueError(f"solver_options: unknown Clarabel setting {key!r}")
         self.scenario: Scenario | None = None
-        self._program: _Program | None = None
+        self._program: _Program | fast.FastProgram | None = None
         self._key: tuple | None = None
         self._plan_v: Array | None = None
         self._plan_w: Array | None = None
@@ -326,6 +345,7 @@ class ConvexMPC:
         # feasible from any state; whenever the hard constraint can be met, sigma = 0.
         pairs = self._pairs(s)
         sep_cost = 0
+        sigma = None
         if len(pairs):
             par["gq"] = _Stack(H * len(pairs), (3,))
             par["dsafe"] = cp.Parameter(nonneg=True)
@@ -362,6 +382,7 @@ class ConvexMPC:
                     ex = ex + K[k * m + e] @ xv[k][i]
                 res.append(r[k * m + e] - ex)
         objective = att + 0.5 * cp.sum_squares(cp.hstack(res)) + energy + sep_cost
+        evar = None
         if self.terminal == "lqr":
             # terminal cost 1/2 e_H^T M e_H with e_H = b - b* = -(stage-H residual), M = LM LM^T
             LM = cp.Parameter((3 * m, 3 * m))
@@ -372,7 +393,27 @@ class ConvexMPC:
         prob = cp.Problem(cp.Minimize(objective), cons)
         if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error, not a user error
             raise RuntimeError("ConvexMPC program is not DPP")
-        return _Program(prob=prob, Z=Z, v=v, w=w, p=p, params=par)
+        return _Program(prob=prob, Z=Z, v=v, w=w, p=p, params=par, sigma=sigma, e=evar)
+
+    def _build_fast(self, s: Scenario) -> fast.FastProgram:
+        theta_max = min(s.step * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
+        return fast.FastProgram(
+            n=s.n,
+            edges=s.edges,
+            pairs=self._pairs(s),
+            horizon=self.horizon,
+            eps=s.step,
+            W1=s.W1,
+            W2=s.W2,
+            v_max=s.v_max,
+            omega_max=s.omega_max,
+            cos_floor=1.0 + 2.0 * np.cos(theta_max),
+            bearing_model=self.bearing_model,
+            coupling=self.coupling,
+            terminal=self.terminal,
+            fix_positions=self.fix_positions,
+            separation_penalty=SEPARATION_PENALTY,
+        )
 
     @staticmethod
     def _pairs(s: Scenario) -> NDArray[np.int_]:
@@ -394,7 +435,8 @@ class ConvexMPC:
             scenario.desired_bearings.tobytes(),
         )
         if self._program is None or key != self._key:
-            self._program = self._build(scenario)
+            build = self._build_fast if self.backend == "fast" else self._build
+            self._program = build(scenario)
             self._key = key
         self.scenario = scenario
         pairs = self._pairs(scenario)
@@ -420,57 +462,88 @@ class ConvexMPC:
         P, R = nominal_rollout(state.positions, state.rotations, v, w, s.step)
         return P, R, v, w
 
-    def _set_parameters(self, state: State, P: Array, R: Array, vbar: Array) -> None:
+    def _step_data(self, state: State, P: Array, R: Array, vbar: Array) -> StepData:
+        """The numerical data of this step's program (the same for both backends)."""
         s = self.scenario
-        prog = self._program
-        assert s is not None and prog is not None
-        par, eps, H = prog.params, s.step, self.horizon
+        assert s is not None
+        eps, H = s.step, self.horizon
         edges, bs = s.edges, s.desired_bearings
-        par["p0"].value = state.positions.reshape(-1)
-        par["pbar"].value = P[1:].reshape(-1)
         _, d_now = relative_directions(state.positions, edges)
-        par["rho"].value = self.trust_radius * float(d_now.min())
-        par["R"].set(R)
         Rk, Rk1 = R[:-1], R[1:]  # (H, n, 3, 3): stage k and k + 1
         rel = np.swapaxes(Rk, -1, -2) @ Rk1
-        par["c"].set(vee(rel))
-        par["t"].set(np.trace(rel, axis1=-2, axis2=-1))
-        par["vbar"].set(vbar)
-        par["d"].set(eps * np.einsum("knab,knb->kna", Rk, vbar))
         lin_c, J, K, r = bearing_model_data(self.bearing_model, P[1:], R[1:], edges, bs, s.n)
         if self.coupling == "agent":  # fold the held neighbour into the residual
             r = r + np.einsum("keab,keb->kea", J, P[1:][:, edges[:, 1]])
-        par["lin"].set(lin_c)
-        par["J"].set(J)
-        par["K"].set(K)
-        par["r"].set(r)
         pairs = self._pairs(s)
-        if len(pairs):
-            # stage k + 1 is separated along the nominal direction of stage k: at the first stage
-            # that is the current direction, so holding still (v = 0) meets the constraint
-            gq, _ = relative_directions(P[:-1], pairs)
-            par["gq"].set(gq)
-            par["dsafe"].value = self._d_safe
+        # stage k + 1 is separated along the nominal direction of stage k: at the first stage
+        # that is the current direction, so holding still (v = 0) meets the constraint
+        gq = relative_directions(P[:-1], pairs)[0] if len(pairs) else None
+        LM = None
         if self.terminal == "lqr":
             from trajopt.controllers.lqr import terminal_cost_matrix
 
             M = terminal_cost_matrix(s, P[H], R[H])
             lam, V = np.linalg.eigh(0.5 * (M + M.T))
-            par["LM"].value = V * np.sqrt(np.clip(lam, 0.0, None))
+            LM = V * np.sqrt(np.clip(lam, 0.0, None))
+        return StepData(
+            p0=np.asarray(state.positions, dtype=float),
+            pbar=P[1:],
+            rho=self.trust_radius * float(d_now.min()),
+            R=R,
+            c=vee(rel),
+            t=np.trace(rel, axis1=-2, axis2=-1),
+            vbar=vbar,
+            d=eps * np.einsum("knab,knb->kna", Rk, vbar),
+            lin=lin_c,
+            J=J,
+            K=K,
+            r=r,
+            gq=gq,
+            dsafe=self._d_safe,
+            LM=LM,
+        )
+
+    def _set_parameters(self, d: StepData) -> None:
+        """Assign one step's data to the cvxpy parameters (reference backend)."""
+        prog = self._program
+        assert isinstance(prog, _Program)
+        par = prog.params
+        par["p0"].value = d.p0.reshape(-1)
+        par["pbar"].value = d.pbar.reshape(-1)
+        par["rho"].value = d.rho
+        par["R"].set(d.R)
+        par["c"].set(d.c)
+        par["t"].set(d.t)
+        par["vbar"].set(d.vbar)
+        par["d"].set(d.d)
+        par["lin"].set(d.lin)
+        par["J"].set(d.J)
+        par["K"].set(d.K)
+        par["r"].set(d.r)
+        if d.gq is not None:
+            par["gq"].set(d.gq)
+            par["dsafe"].value = d.dsafe
+        if d.LM is not None:
+            par["LM"].value = d.LM
 
     # ------------------------------------------------------------------ solve
     def _solve(self) -> tuple[str, dict[str, Any]]:
         prog = self._program
         assert prog is not None
-        attempts = [dict(self.solver_options)] + [
-            {**self.solver_options, **retry} for retry in RETRY_SETTINGS
-        ]
+        base = {**CLARABEL_SETTINGS, **self.solver_options}
+        attempts = [base] + [{**base, **retry} for retry in RETRY_SETTINGS]
         status, stats = "solver_error", {}
         for attempt, opts in enumerate(attempts):
             try:
-                prog.prob.solve(solver=cp.CLARABEL, **opts)
+                if isinstance(prog, fast.FastProgram):
+                    prog.prob.solve(**opts)
+                else:
+                    # warm_start=False: cvxpy would otherwise reuse the cached Clarabel settings
+                    # of the previous solve, so that a retry's looser tolerances leaked into
+                    # every later step
+                    prog.prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
                 status = str(prog.prob.status)
-            except cp.error.SolverError as exc:
+            except (cp.error.SolverError, fast.SolverError) as exc:
                 status = "solver_error"
                 stats["error"] = str(exc)
             st = prog.prob.solver_stats
@@ -493,10 +566,17 @@ class ConvexMPC:
         n, H = s.n, self.horizon
         t0 = time.perf_counter()
         P, R, vbar, wbar = self._nominal(state)
-        self._set_parameters(state, P, R, vbar)
+        data = self._step_data(state, P, R, vbar)
+        if isinstance(prog, fast.FastProgram):
+            prog.fill(data)
+        else:
+            self._set_parameters(data)
         status, info = self._solve()
         info["status"] = status
         info["wall_time"] = time.perf_counter() - t0
+        if isinstance(prog, fast.FastProgram):
+            ok = status in ("optimal", "optimal_inaccurate")
+            prog.store(prog.prob.x if ok else None)
         if status not in ("optimal", "optimal_inaccurate") or prog.v.value is None:
             # documented fallback: the shifted previous plan's first input (zero at step 0)
             info["fallback"] = "shifted_plan" if self._plan_v is not None else "zero"
@@ -516,6 +596,9 @@ class ConvexMPC:
         """The last solve's lifted attitudes ``Z (H, n, 4, 4)`` and ``X = A(Z) (H, n, 3, 3)``."""
         prog = self._program
         assert prog is not None
+        if isinstance(prog, fast.FastProgram):
+            X = prog.X.value
+            return lift_of(X), X
         Z = np.array([[z.value for z in row] for row in prog.Z])
         return Z, project(Z)
 
@@ -535,15 +618,12 @@ class ConvexMPC:
         prog = self._program
         assert prog is not None
         relaxed = float(prog.prob.value)
-        saved = [[z.value for z in row] for row in prog.Z]
-        # save_value: the solver's own Z may sit 1e-10 outside the PSD cone, which .value rejects
-        for k, row in enumerate(prog.Z):
-            for i, z in enumerate(row):
-                z.save_value(Zr[k, i])
-        rounded = float(prog.prob.objective.value)
-        for k, row in enumerate(prog.Z):
-            for i, z in enumerate(row):
-                z.save_value(saved[k][i])
+        if isinstance(prog, fast.FastProgram):
+            # the objective is an explicit quadratic: evaluate it with X replaced
+            x = prog.prob.x
+            rounded = prog.objective(prog.with_attitudes(x, project(Zr)))
+        else:
+            rounded = self._rounded_cvxpy(Zr)
         rounding_gap = rounded - relaxed
         return {
             "so3_distance": float(np.max(np.abs(sv - 1.0))),
@@ -553,6 +633,21 @@ class ConvexMPC:
             "lift_eigengap_min": float(gap.min()),
             "rounding_gap": rounding_gap,
         }
+
+    def _rounded_cvxpy(self, Zr: Array) -> float:
+        """The reference's objective with every Z replaced by ``Zr`` (then restored)."""
+        prog = self._program
+        assert isinstance(prog, _Program)
+        saved = [[z.value for z in row] for row in prog.Z]
+        # save_value: the solver's own Z may sit 1e-10 outside the PSD cone, which .value rejects
+        for k, row in enumerate(prog.Z):
+            for i, z in enumerate(row):
+                z.save_value(Zr[k, i])
+        rounded = float(prog.prob.objective.value)
+        for k, row in enumerate(prog.Z):
+            for i, z in enumerate(row):
+                z.save_value(saved[k][i])
+        return rounded
 
 
 class GreedyRelaxation(ConvexMPC):
@@ -581,6 +676,7 @@ class GreedyRelaxation(ConvexMPC):
         bearing_model: Literal["coupled", "joint", "split"] = "coupled",
         coupling: Literal["joint", "agent"] = "joint",
         solver_options: dict[str, Any] | None = None,
+        backend: Literal["fast", "cvxpy"] = "fast",
     ) -> None:
         super().__init__(
             horizon=1,
@@ -588,6 +684,7 @@ class GreedyRelaxation(ConvexMPC):
             coupling=coupling,
             bearing_model=bearing_model,
             solver_options=solver_options,
+            backend=backend,
         )
 
 

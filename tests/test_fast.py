@@ -1,0 +1,406 @@
+"""The fast ConvexMPC backend (trajopt.controllers.fast) against the cvxpy reference.
+
+Both backends solve one convex program per step. The checks, from strongest to weakest:
+
+* the same program: the reference's solution, put into the fast backend's conic data, is
+  feasible there and has the reference's objective value (and the converse through cvxpy's own
+  expressions), to rounding; this does not depend on either solver's accuracy;
+* the same optimal value, within 1e-6 relative;
+* the same inputs, within what the solvers' tolerances determine: the energy makes the objective
+  ``mu``-strongly convex in the inputs (``mu = lambda_min(W1, W2)``), so a feasible point with
+  objective ``f`` has inputs within ``sqrt(2 (f - f*) / mu)`` of the optimal ones, and
+  ``f* >= `` the fast solve's dual objective. With ``W = 0.01 I`` and a duality gap of ~1e-8
+  relative this bound is ~1e-2, and the first inputs measured agree to 4e-6 ... 3e-4 (the
+  objective is flat: an input difference of 1e-4 changes it by ~5e-11).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import cvxpy as cp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from trajopt import scenario as S
+from trajopt.controllers.convex import (
+    CLARABEL_SETTINGS,
+    RETRY_SETTINGS,
+    ConvexMPC,
+    GreedyRelaxation,
+)
+from trajopt.controllers.fast import _Pattern, lift_rows, svec_weights, vee_of_rt
+from trajopt.lie import exp_so3, hat, random_rotation, vee
+from trajopt.lift import lift_of, project
+from trajopt.simulate import State, plant_step, simulate
+
+
+# ------------------------------------------------------------------ building blocks
+def test_svec_preserves_the_inner_product_and_lifts_like_lift_of():
+    rng = np.random.default_rng(0)
+    r, c, w = svec_weights()
+    Z = rng.normal(size=(2, 4, 4))
+    Z = Z + np.swapaxes(Z, 1, 2)
+    s = Z[:, r, c] * w
+    assert s[0] @ s[1] == pytest.approx(np.sum(Z[0] * Z[1]), rel=1e-12)
+    G, c0 = lift_rows()
+    X = rng.normal(size=(5, 3, 3))
+    L = lift_of(X)  # independent: (I + A^dagger(X)) / 4 from trajopt.lift
+    np.testing.assert_allclose(c0 + X.reshape(5, 9) @ G.T, L[:, r, c] * w, atol=1e-14)
+
+
+def test_vee_of_rt_is_vee_of_the_skew_part():
+    rng = np.random.default_rng(1)
+    R = random_rotation(rng, 6)
+    X = rng.normal(size=(6, 3, 3))
+    M = np.swapaxes(R, 1, 2) @ X
+    expect = vee(0.5 * (M - np.swapaxes(M, 1, 2)))
+    np.testing.assert_allclose(np.einsum("nab,nb->na", vee_of_rt(R), X.reshape(6, 9)), expect)
+
+
+def test_pattern_fill_matches_scipy_coo_assembly():
+    """Fixed pattern + per-fill values (duplicates summed, lower half dropped) = scipy's COO."""
+    rng = np.random.default_rng(2)
+    shape = (7, 7)
+    rows = [rng.integers(0, 7, size=12) for _ in range(3)]
+    cols = [rng.integers(0, 7, size=12) for _ in range(3)]
+    for upper in (False, True):
+        pat = _Pattern(shape, upper=upper)
+        pat.add(rows[0], cols[0], 0.5)  # constant piece
+        pat.add(rows[1], cols[1])
+        pat.add(rows[2], cols[2])
+        pat.finalize()
+        vals = [rng.normal(size=12) for _ in range(2)]
+        got = pat.matrix(pat.fill(vals)).toarray()
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        v = np.concatenate([np.full(12, 0.5), *vals])
+        if upper:
+            keep = r <= c
+            r, c, v = r[keep], c[keep], v[keep]
+        np.testing.assert_allclose(got, sp.coo_matrix((v, (r, c)), shape=shape).toarray())
+
+
+def test_bad_backend_raises():
+    with pytest.raises(ValueError, match="backend"):
+        ConvexMPC(backend="osqp")
+
+
+# ------------------------------------------------------------------ same program, same plan
+def _states() -> list[tuple[str, S.Scenario, State]]:
+    """Initial states of paper_rigid(0, 1) and random_rigid(5), a mid-run state, near-pi."""
+    out = []
+    for seed in (0, 1):
+        sc = S.paper_rigid(seed)
+        out.append((f"paper_rigid({seed})", sc, State(0, sc.positions, sc.rotations)))
+    sc = S.paper_rigid(2)
+    tr = simulate(sc, GreedyRelaxation(), steps=25)
+    out.append(("paper_rigid(2) at step 25", sc, State(25, tr.positions[25], tr.rotations[25])))
+    rng = np.random.default_rng(7)
+    axis = rng.normal(size=(7, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    rot = exp_so3((np.pi - 1e-3) * axis)  # every body turned by nearly pi
+    near = dataclasses.replace(S.paper_rigid(0), rotations=rot, name="near-pi")
+    out.append(("near-pi", near, State(0, near.positions, rot)))
+    sc = S.random_rigid(5, 3)
+    out.append(("random_rigid(5)", sc, State(0, sc.positions, sc.rotations)))
+    return out
+
+
+@cache
+def _cached_states() -> tuple[tuple[str, S.Scenario, State], ...]:
+    return tuple(_states())
+
+
+OPTIONS = {
+    "coupled": {},
+    "joint": {"bearing_model": "joint"},
+    "split": {"bearing_model": "split"},
+    "lqr": {"terminal": "lqr"},
+    "agent": {"coupling": "agent"},
+    "fixed": {"fix_positions": True},
+}
+
+
+def _cvxpy_solution_in_fast(cf: ConvexMPC, cc: ConvexMPC) -> np.ndarray:
+    """The reference's solution as the fast backend's variable vector."""
+    pf, pc = cf._program, cc._program
+    H, n = cf.horizon, cf.scenario.n
+    Z = np.array([[z.value for z in row] for row in pc.Z])
+    return pf.assemble(
+        project(Z),
+        pc.v.value.reshape(H, n, 3),
+        pc.w.value.reshape(H, n, 3),
+        pc.p.value.reshape(H, n, 3),
+        None if pc.sigma is None else pc.sigma.value,
+    )
+
+
+def _fast_solution_in_cvxpy(cf: ConvexMPC, cc: ConvexMPC) -> tuple[float, float]:
+    """Objective and worst constraint violation of the fast solution in the cvxpy problem."""
+    pf, pc = cf._program, cc._program
+    blocks = pf.split(pf.prob.x)
+    H, n = cf.horizon, cf.scenario.n
+    saved = {v: v.value for v in pc.prob.variables()}
+    Zf = lift_of(blocks["X"])
+    for k, row in enumerate(pc.Z):
+        for i, z in enumerate(row):
+            z.save_value(Zf[k, i])
+    pc.v.save_value(blocks["v"].reshape(H, 3 * n))
+    pc.w.save_value(blocks["w"].reshape(H, 3 * n))
+    pc.p.save_value(blocks["p"].reshape(H, 3 * n))
+    if pc.sigma is not None:
+        pc.sigma.save_value(blocks["sigma"])
+    if pc.e is not None:
+        pc.e.save_value(-blocks["y"][-1].reshape(-1))
+    value = float(pc.prob.objective.value)
+    viol = max(float(np.max(c.violation())) for c in pc.prob.constraints)
+    for var, val in saved.items():
+        var.save_value(val)
+    return value, viol
+
+
+def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
+    vf, wf, a = cf.step(st)
+    vc, wc, b = cc.step(st)
+    assert a["status"] == "optimal" and b["status"] == "optimal", (what, a, b)
+    assert set(a) == set(b), what  # same info keys
+    fa, fb = a["objective"], b["objective"]
+    assert abs(fa - fb) <= 1e-6 * abs(fb), (what, fa, fb)
+    pf = cf._program
+    # the reference's point in the fast program: feasible, same objective (solver-independent)
+    xc = _cvxpy_solution_in_fast(cf, cc)
+    viol = pf.violation(xc)
+    assert max(viol.values()) < 1e-7, (what, viol)
+    assert pf.objective(xc) == pytest.approx(fb, rel=1e-10, abs=1e-10), what
+    # and the fast point in the cvxpy program
+    value, cviol = _fast_solution_in_cvxpy(cf, cc)
+    assert value == pytest.approx(fa, rel=1e-10, abs=1e-10), what
+    assert cviol < 1e-7, (what, cviol)
+    # inputs: strong convexity in (v, omega) bounds their distance by the suboptimalities
+    s = cf.scenario
+    mu = min(np.linalg.eigvalsh(s.W1)[0], np.linalg.eigvalsh(s.W2)[0])
+    # f* is within the stopping tolerance (relative gap 1e-8, or a retry's looser one) of each
+    # primal value; a factor 10 covers the primal/dual residuals (measured: the two backends'
+    # optimal values differ by up to 2e-8 relative at tolerance 1e-8)
+    tol = 10 * max(_gap_tol(a["attempts"]), _gap_tol(b["attempts"])) * max(1.0, abs(fb))
+    lower = min(fa, fb) - tol
+    bound = sum(np.sqrt(2 * max(f - lower, 0.0) / mu) for f in (fa, fb))
+    uf = np.concatenate([pf.v.value.ravel(), pf.w.value.ravel()])
+    uc = np.concatenate([cc._program.v.value.ravel(), cc._program.w.value.ravel()])
+    assert np.linalg.norm(uf - uc) <= bound, (what, np.linalg.norm(uf - uc), bound)
+    return {"du": max(np.abs(vf - vc).max(), np.abs(wf - wc).max()), "rel": abs(fa - fb) / fb}
+
+
+def _gap_tol(attempts: int) -> float:
+    """Clarabel's relative gap tolerance of attempt ``attempts`` (1 = base settings)."""
+    opts = {"tol_gap_rel": 1e-8, **CLARABEL_SETTINGS}
+    if attempts > 1:
+        opts.update(RETRY_SETTINGS[attempts - 2])
+    return float(opts["tol_gap_rel"])
+
+
+def _run_grid(horizons: tuple[int, ...], options: dict[str, dict]) -> list[dict]:
+    out = []
+    for H in horizons:
+        for oname, opts in options.items():
+            pair: dict[str, ConvexMPC] = {}
+            for name, sc, st in _cached_states():
+                for be in ("fast", "cvxpy"):
+                    if be not in pair or pair[be].scenario.edges.shape != sc.edges.shape:
+                        pair[be] = ConvexMPC(horizon=H, backend=be, **opts)
+                    pair[be].reset(sc)
+                cf, cc = pair["fast"], pair["cvxpy"]
+                what = f"H={H} {oname} {name}"
+                out.append(_compare(cf, cc, st, what))
+                # a second step: a shifted, non-trivial nominal, the same for both
+                p1, R1 = plant_step(st.positions, st.rotations, *_first(cc), sc.step)
+                cf._plan_v, cf._plan_w = cc._plan_v.copy(), cc._plan_w.copy()
+                out.append(_compare(cf, cc, State(1, p1, R1), what + " step 2"))
+    return out
+
+
+def _first(c: ConvexMPC) -> tuple[np.ndarray, np.ndarray]:
+    return c._plan_v[0], c._plan_w[0]
+
+
+def test_same_program_and_plan_h1_every_option():
+    """H = 1: every bearing model, LQR terminal, agent coupling, fixed positions."""
+    res = _run_grid((1,), OPTIONS)
+    assert max(r["rel"] for r in res) < 1e-6
+
+
+def test_same_program_and_plan_h3():
+    res = _run_grid((3,), {k: OPTIONS[k] for k in ("coupled", "lqr", "agent")})
+    assert max(r["rel"] for r in res) < 1e-6
+
+
+@pytest.mark.slow
+def test_same_program_and_plan_h3_h10_every_option():
+    """H in {3, 10} with every option set (about 3 minutes)."""
+    res = _run_grid((3, 10), OPTIONS)
+    assert max(r["rel"] for r in res) < 1e-6
+
+
+def test_closed_loop_trajectories_agree():
+    """20 closed-loop steps on paper_rigid(0): the two backends' trajectories stay together.
+
+    The inputs of each step agree to the solvers' accuracy (module docstring, ~1e-5 typically,
+    up to ~1e-3 in a flat direction), so the positions can differ by eps times that, summed over
+    the steps: measured 3e-5 (positions) and 9e-6 (rotations) at H = 3.
+    """
+    sc = S.paper_rigid(0)
+    tf = simulate(sc, ConvexMPC(horizon=3, backend="fast"), steps=20)
+    tc = simulate(sc, ConvexMPC(horizon=3, backend="cvxpy"), steps=20)
+    assert set(tf.status) == set(tc.status) == {"optimal"}
+    np.testing.assert_allclose(tf.positions, tc.positions, atol=3e-4)
+    np.testing.assert_allclose(tf.rotations, tc.rotations, atol=1e-4)
+    np.testing.assert_allclose(tf.bearing_error, tc.bearing_error, rtol=1e-4)
+
+
+# ------------------------------------------------------------------ solver handling
+class _RecordingSolver:
+    """Stands in for clarabel.DefaultSolver; logs ``(max_iter, static_regularization_constant)``
+    of every solve."""
+
+    log: list[tuple[int, float]] = []
+    real: type | None = None
+
+    def __init__(self, *args):
+        self._s = _RecordingSolver.real(*args)
+
+    def __getattr__(self, key):
+        return getattr(self._s, key)
+
+    def solve(self):
+        st = self._s.get_settings()
+        _RecordingSolver.log.append((int(st.max_iter), float(st.static_regularization_constant)))
+        return self._s.solve()
+
+
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_every_step_starts_from_the_base_settings(backend, monkeypatch):
+    """max_iter=1 fails and the first retry (max_iter=400, static regularisation 1e-7) follows;
+    the next step starts again from the base settings: no retry setting leaks into later steps
+    (cvxpy's cached Clarabel settings did leak before the reference passed warm_start=False)."""
+    import clarabel
+
+    _RecordingSolver.log = []
+    _RecordingSolver.real = clarabel.DefaultSolver
+    monkeypatch.setattr(clarabel, "DefaultSolver", _RecordingSolver)
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=2, backend=backend, solver_options={"max_iter": 1})
+    tr = simulate(sc, c, steps=3)
+    attempts = [i["attempts"] for i in tr.info]
+    assert all(a >= 2 for a in attempts)
+    assert len(_RecordingSolver.log) == sum(attempts)
+    first = np.cumsum([0] + attempts[:-1])
+    assert [_RecordingSolver.log[k] for k in first] == [(1, 1e-8)] * 3
+    assert [_RecordingSolver.log[k + 1] for k in first] == [(400, 1e-7)] * 3
+
+
+def test_fast_failure_reports_status_and_falls_back():
+    """A real solver failure on every attempt: status is Clarabel's word mapped like cvxpy's,
+    and the step falls back to the shifted plan (the reference's documented behaviour)."""
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=2, solver_options={"max_iter": 1})
+    c.reset(sc)
+    st = State(0, sc.positions, sc.rotations)
+    c.step(st)
+    plan = c._plan_v.copy()
+    import trajopt.controllers.convex as convex
+
+    old = convex.RETRY_SETTINGS
+    try:
+        convex.RETRY_SETTINGS = ({"max_iter": 1},) * 3
+        v, w, info = c.step(st)
+    finally:
+        convex.RETRY_SETTINGS = old
+    assert info["status"] == "user_limit" and info["attempts"] == 4
+    assert info["fallback"] == "shifted_plan"
+    np.testing.assert_allclose(v, plan[1])
+
+
+def test_greedy_backends_agree_and_rank_one_with_fixed_positions():
+    sc = S.paper_rigid(3)
+    st = State(0, sc.positions, sc.rotations)
+    g = {be: GreedyRelaxation(backend=be) for be in ("fast", "cvxpy")}
+    out = {}
+    for be, c in g.items():
+        c.reset(sc)
+        out[be] = c.step(st)
+    assert out["fast"][2]["objective"] == pytest.approx(out["cvxpy"][2]["objective"], rel=1e-6)
+    # positions held, one stage: Lemma 1, the lift is rank one and rounding costs nothing
+    c = ConvexMPC(horizon=1, fix_positions=True)
+    tr = simulate(sc, c, steps=40)
+    assert tr.info[-1]["lift_rank_max"] == 1 and abs(tr.info[-1]["rounding_gap"]) < 1e-5
+    assert hat is not None and cp is not None  # imported for the helpers above
+
+
+# ------------------------------------------------------------------ benchmark pieces (no timing)
+def test_top_eigenpair_4x4_matches_eigh_and_lemma1():
+    from trajopt import bench
+    from trajopt.attitude import maximize_alignment
+
+    rng = np.random.default_rng(5)
+    M = rng.normal(size=(2000, 4, 4)) + 3.0 * np.eye(4)
+    M = M + np.swapaxes(M, 1, 2)
+    M[0] = np.diag([2.0, 2.0, 1.0, -5.0])  # repeated top eigenvalue: handed to eigh
+    M[1] = np.diag([2.0, 2.0 - 1e-9, 1.0, -5.0])  # nearly repeated
+    lam, eta, gap = bench.top_eigenpair_4x4(M)
+    w, V = np.linalg.eigh(M)
+    np.testing.assert_allclose(lam, w[:, -1], atol=1e-9)
+    np.testing.assert_allclose(gap, w[:, -1] - w[:, -2], atol=1e-7)
+    np.testing.assert_allclose(np.linalg.norm(eta, axis=1), 1.0, atol=1e-12)
+    # an eigenvector of the top eigenvalue: residual |M eta - lam eta| (eigh's own accuracy)
+    res = np.linalg.norm(np.einsum("nij,nj->ni", M, eta) - lam[:, None] * eta, axis=1)
+    assert res.max() < 1e-8
+    # Lemma 1 through the closed form: the same rotation and value as maximize_alignment
+    C = rng.normal(size=(500, 3, 3))
+    R, value, gapc = bench.alignment_eig_closed_form(C)
+    ref = maximize_alignment(C)
+    np.testing.assert_allclose(value, ref.value, atol=1e-10)
+    np.testing.assert_allclose(R[ref.unique], ref.rotation[ref.unique], atol=1e-6)
+    np.testing.assert_allclose(gapc, ref.eigengap, atol=1e-7)
+
+
+def test_sparse_rigidity_agrees_with_the_dense_test():
+    from trajopt import bench
+    from trajopt.formation import rigidity_report
+
+    for sc in (S.paper(0), S.paper_rigid(0), bench.sparse_rigid_scenario(25, 1)[0]):
+        p, R = sc.target_configuration()
+        sparse = bench.sparse_rigidity(p, R, sc.edges)
+        assert sparse["rigid"] == rigidity_report(p, R, sc.edges).rigid, sc.name
+
+
+def test_sparse_rigid_scenario_measures_about_six_bearings():
+    from trajopt import bench
+
+    sc, graph = bench.sparse_rigid_scenario(60, 2)
+    counts = np.bincount(sc.edges[:, 0], minlength=60)
+    assert graph["rigid"] and counts.min() >= 5
+    assert 5.5 <= graph["measured_per_agent"] == sc.m / 60 <= 7.0
+    pairs = {tuple(e) for e in sc.edges.tolist()}
+    assert all((j, i) in pairs for i, j in pairs)  # symmetric: measured back
+
+
+def test_scaling_fit_and_budget_skip(monkeypatch):
+    from trajopt import bench
+
+    def fake_case(n, horizon, steps=3, seed=0):
+        t = 2e-3 * (n * horizon) ** 1.3
+        return {"agents": n, "horizon": horizon, "median_s": t, "peak_memory_mb": 1.0,
+                "statuses": ["optimal"]}  # fmt: skip
+
+    monkeypatch.setattr(bench, "scaling_case", fake_case)
+    rows, fit = bench.bench_scaling((10, 100, 1000), (5, 10), steps=2, budget_s=30.0)
+    assert fit["exponent"] == pytest.approx(1.3, abs=1e-9)
+    skipped = [r for r in rows if r.get("skipped")]
+    # 2 steps of 2e-3 (N H)^1.3 s: 12.9 s at N H = 500 (run), 31.7 s at 1000 (over budget)
+    assert {(r["agents"], r["horizon"]) for r in skipped} == {(100, 10), (1000, 5), (1000, 10)}
+    assert all(r["predicted_s"] * 2 > 30.0 and "not run" in r["reason"] for r in skipped)
+    assert [r["agents"] * r["horizon"] for r in rows] == sorted(r["agents"] * r["horizon"]
+                                                               for r in rows)  # fmt: skip
