@@ -142,11 +142,30 @@ def maximize_alignment(
     -------
     AlignmentResult
     """
-    C = np.asarray(C, dtype=float)
+    if method not in ("eig", "sdp"):
+        raise ValueError(f"unknown method {method!r}; use 'eig' or 'sdp'")
+    if (
+        isinstance(unique_tol, bool)
+        or not isinstance(unique_tol, int | float | np.floating)
+        or not 0 <= unique_tol < np.inf
+    ):
+        raise ValueError(f"unique_tol must be a finite number >= 0, got {unique_tol!r}")
+    if np.iscomplexobj(C):
+        raise ValueError("maximize_alignment expects a real cost matrix C, got complex values")
+    try:
+        C = np.asarray(C, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"maximize_alignment expects numbers in C ({exc})") from None
     if C.shape[-2:] != (3, 3):
         raise ValueError(f"maximize_alignment expects C of shape (..., 3, 3), got {C.shape}")
     if not np.all(np.isfinite(C)):
         raise ValueError("maximize_alignment: C has non-finite entries")
+    # A^dagger(C) adds up to four entries of C: beyond ~4e307 it overflows to inf
+    if C.size and float(np.abs(C).max()) > 1e307:
+        raise ValueError(
+            f"maximize_alignment: |C| = {float(np.abs(C).max()):.3g} is too large "
+            "(A^dagger(C) would overflow; rescale C, the maximiser does not change)"
+        )
     lead = C.shape[:-2]
     w, Zeig, Reig = _from_eig(C)
     gap = w[..., -1] - w[..., -2]
@@ -165,8 +184,6 @@ def maximize_alignment(
             rank=np.ones(lead, dtype=int),
             relaxed=Reig,
         )
-    if method != "sdp":
-        raise ValueError(f"unknown method {method!r}; use 'eig' or 'sdp'")
     flat = C.reshape(-1, 3, 3)
     Zs, statuses, duals = [], [], []
     for Ck in flat:

@@ -35,17 +35,71 @@ Edges = NDArray[np.int_]
 
 
 def as_edges(edges: ArrayLike) -> Edges:
-    """Edges as an int array of shape ``(m, 2)``."""
-    e = np.asarray(edges)
+    """Edges as an int array of shape ``(m, 2)``.
+
+    Accepts integers, or floats with integral values; anything else (booleans, strings, NaN,
+    values beyond ``2**53``) is a ``ValueError``. Ranges are checked against the number of agents
+    by :func:`check_edge_indices`.
+    """
+    try:
+        e = np.asarray(edges)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise ValueError(f"edges must be an (m, 2) array of agent indices ({exc})") from None
     if e.size == 0:
         return np.zeros((0, 2), dtype=int)
     if e.ndim != 2 or e.shape[1] != 2:
         raise ValueError(f"edges must have shape (m, 2), got {e.shape}")
-    if not np.issubdtype(e.dtype, np.integer):
-        if not np.all(np.equal(np.mod(e, 1), 0)):
-            raise ValueError("edges must hold integer agent indices")
-        e = e.astype(int)
+    if np.issubdtype(e.dtype, np.integer):
+        return e.astype(int)
+    if e.dtype.kind != "f":
+        raise ValueError(f"edges must hold integer agent indices, got dtype {e.dtype}")
+    bad = ~(np.isfinite(e) & (np.mod(e, 1) == 0) & (np.abs(e) <= 2.0**53))
+    if np.any(bad):
+        r = int(np.argwhere(bad)[0][0])
+        raise ValueError(f"edges must hold integer agent indices, got row {r} = {e[r].tolist()}")
     return e.astype(int)
+
+
+def check_edge_indices(e: Edges, n: int) -> None:
+    """Raise ``ValueError`` naming the first ``edge (I, J)`` with an agent outside ``0..n-1``.
+
+    Negative indices are refused too: numpy would silently read them from the end.
+    """
+    if len(e) and (e.min() < 0 or e.max() >= n):
+        for i, j in e.tolist():
+            for a in (i, j):
+                if not 0 <= a < n:
+                    raise ValueError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
+
+
+def _positions(positions: ArrayLike) -> Array:
+    p = np.asarray(positions, dtype=float)
+    if p.ndim < 2 or p.shape[-1] != 3:
+        raise ValueError(f"positions must have shape (..., n, 3), got {p.shape}")
+    return p
+
+
+def _rotations(rotations: ArrayLike, p: Array) -> Array:
+    R = np.asarray(rotations, dtype=float)
+    n = p.shape[-2]
+    if R.ndim < 3 or R.shape[-3:] != (n, 3, 3):
+        raise ValueError(
+            f"rotations must have shape (..., {n}, 3, 3) like positions, got {R.shape}"
+        )
+    try:
+        np.broadcast_shapes(p.shape[:-2], R.shape[:-3])
+    except ValueError:
+        raise ValueError(
+            f"positions {p.shape} and rotations {R.shape} have incompatible leading axes"
+        ) from None
+    return R
+
+
+def _graph(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, Edges]:
+    p = _positions(positions)
+    e = as_edges(edges)
+    check_edge_indices(e, p.shape[-2])
+    return p, e
 
 
 def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, Array]:
@@ -61,8 +115,7 @@ def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, 
     g : ndarray, shape (..., m, 3)
     dist : ndarray, shape (..., m)
     """
-    p = np.asarray(positions, dtype=float)
-    e = as_edges(edges)
+    p, e = _graph(positions, edges)
     diff = p[..., e[:, 0], :] - p[..., e[:, 1], :]
     dist = np.linalg.norm(diff, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -85,9 +138,9 @@ def bearings(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Ar
     -------
     ndarray, shape (..., m, 3)
     """
-    e = as_edges(edges)
-    g, _ = relative_directions(positions, e)
-    R = np.asarray(rotations, dtype=float)
+    p, e = _graph(positions, edges)
+    R = _rotations(rotations, p)
+    g, _ = relative_directions(p, e)
     return np.einsum("...mba,...mb->...ma", R[..., e[:, 0], :, :], g)
 
 
@@ -113,7 +166,11 @@ def bearing_error(
     -------
     ndarray, shape (...)
     """
-    diff = np.asarray(desired, dtype=float) - bearings(positions, rotations, edges)
+    b = bearings(positions, rotations, edges)
+    d = np.asarray(desired, dtype=float)
+    if d.shape[-2:] != b.shape[-2:]:
+        raise ValueError(f"desired bearings must have shape ({b.shape[-2]}, 3), got {d.shape}")
+    diff = d - b
     return 0.5 * np.sum(diff * diff, axis=(-2, -1))
 
 
@@ -122,12 +179,20 @@ def rigidity_matrix(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike
 
     Columns ``[dp_0..dp_{n-1}, dtheta_0..dtheta_{n-1}]``; rotations perturbed in the body frame.
     """
-    p = np.asarray(positions, dtype=float)
-    R = np.asarray(rotations, dtype=float)
-    e = as_edges(edges)
+    p, e = _graph(positions, edges)
+    R = _rotations(rotations, p)
+    if p.ndim != 2 or R.ndim != 3:
+        raise ValueError(f"rigidity_matrix takes one configuration, got positions {p.shape}")
     n = p.shape[0]
     m = len(e)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+        raise ValueError("rigidity_matrix: positions and rotations must be finite")
     g, dist = relative_directions(p, e)
+    for (i, j), d in zip(e.tolist(), dist, strict=True):
+        if not d > 0:
+            raise ValueError(
+                f"edge ({i}, {j}) joins coincident agents {i} and {j}: no bearing is defined"
+            )
     b = bearings(p, R, e)
     B = np.zeros((3 * m, 6 * n))
     for k, (i, j) in enumerate(e):
@@ -146,8 +211,10 @@ def trivial_motions(positions: ArrayLike, rotations: ArrayLike) -> Array:
     centroid) and turns every body by the same world rotation, i.e. ``dtheta_i = R_i^T a`` in the
     body frame. Columns are orthonormalised.
     """
-    p = np.asarray(positions, dtype=float)
-    R = np.asarray(rotations, dtype=float)
+    p = _positions(positions)
+    R = _rotations(rotations, p)
+    if p.ndim != 2 or R.ndim != 3:
+        raise ValueError(f"trivial_motions takes one configuration, got positions {p.shape}")
     n = p.shape[0]
     c = p.mean(axis=0)
     cols = []
@@ -214,9 +281,14 @@ def rigidity_report(
     rtol : float
         Singular values below ``rtol * sigma_max`` count as zero.
     """
-    p = np.asarray(positions, dtype=float)
-    e = as_edges(edges)
-    n = p.shape[0]
+    if (
+        isinstance(rtol, bool)
+        or not isinstance(rtol, int | float | np.floating)
+        or not 0 <= rtol < 1
+    ):
+        raise ValueError(f"rtol must be a number in [0, 1), got {rtol!r}")
+    p, e = _graph(positions, edges)
+    n = p.shape[-2]
     B = rigidity_matrix(p, rotations, e)
     sv = np.linalg.svd(B, compute_uv=False) if B.size else np.zeros(0)
     tol = float(rtol * sv[0]) if sv.size else 0.0

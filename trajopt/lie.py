@@ -92,6 +92,8 @@ def exp_so3(w: ArrayLike) -> Array:
     ndarray, shape (..., 3, 3)
     """
     w = np.asarray(w, dtype=float)
+    if w.shape[-1:] != (3,):
+        raise ValueError(f"exp_so3 expects shape (..., 3), got {w.shape}")
     theta = np.linalg.norm(w, axis=-1)
     a, b = _rodrigues_coefficients(theta)
     K = hat(w)
@@ -159,6 +161,10 @@ def project_to_so3(M: ArrayLike) -> Array:
     ndarray, shape (..., 3, 3)
     """
     M = np.asarray(M, dtype=float)
+    if M.shape[-2:] != (3, 3):
+        raise ValueError(f"project_to_so3 expects shape (..., 3, 3), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError("project_to_so3: M has non-finite entries")
     U, _, Vt = np.linalg.svd(M)
     d = np.sign(np.linalg.det(U @ Vt))
     d = np.where(d == 0, 1.0, d)
@@ -180,7 +186,12 @@ def quaternion_to_rotation(q: ArrayLike) -> Array:
     ndarray, shape (..., 3, 3)
     """
     q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternion_to_rotation expects shape (..., 4), got {q.shape}")
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm == 0):
+        raise ValueError("quaternion_to_rotation: the zero quaternion is not a rotation")
+    q = q / norm
     w, x, y, z = (q[..., k] for k in range(4))
     return np.stack(
         [
@@ -213,6 +224,8 @@ def geodesic_distance(R1: ArrayLike, R2: ArrayLike) -> Array:
     """Riemannian distance on SO(3): the angle of ``R1^T R2`` in [0, pi]."""
     R1 = np.asarray(R1, dtype=float)
     R2 = np.asarray(R2, dtype=float)
+    if R1.shape[-2:] != (3, 3) or R2.shape[-2:] != (3, 3):
+        raise ValueError(f"geodesic_distance expects (..., 3, 3) pairs, got {R1.shape}, {R2.shape}")
     return rotation_angle(np.swapaxes(R1, -1, -2) @ R2)
 
 
@@ -231,6 +244,8 @@ def pose(R: ArrayLike, t: ArrayLike) -> Array:
     """Assemble homogeneous poses from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
+    if R.shape[-2:] != (3, 3) or t.shape[-1:] != (3,):
+        raise ValueError(f"pose expects R (..., 3, 3) and t (..., 3), got {R.shape}, {t.shape}")
     shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
     T = np.zeros(shape + (4, 4))
     T[..., :3, :3] = R
@@ -247,6 +262,8 @@ def se3_compose(T1: ArrayLike, T2: ArrayLike) -> Array:
 def se3_inverse(T: ArrayLike) -> Array:
     """Pose inverse ``[[R^T, -R^T t], [0, 1]]``."""
     T = np.asarray(T, dtype=float)
+    if T.shape[-2:] != (4, 4):
+        raise ValueError(f"se3_inverse expects shape (..., 4, 4), got {T.shape}")
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
@@ -267,6 +284,8 @@ def _left_jacobian_coefficients(theta: Array) -> tuple[Array, Array]:
 def so3_left_jacobian(w: ArrayLike) -> Array:
     """Left Jacobian ``V(w) = I + b hat(w) + c hat(w)^2`` of SO(3) (Barfoot eq. 7.77a)."""
     w = np.asarray(w, dtype=float)
+    if w.shape[-1:] != (3,):
+        raise ValueError(f"so3_left_jacobian expects shape (..., 3), got {w.shape}")
     b, c = _left_jacobian_coefficients(np.linalg.norm(w, axis=-1))
     K = hat(w)
     return np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
@@ -292,6 +311,8 @@ def se3_log(T: ArrayLike) -> Array:
     coefficient equals ``1/t^2 - cot(t/2)/(2t)``, finite up to and including ``t = pi``.
     """
     T = np.asarray(T, dtype=float)
+    if T.shape[-2:] != (4, 4):
+        raise ValueError(f"se3_log expects shape (..., 4, 4), got {T.shape}")
     phi = log_so3(T[..., :3, :3])
     theta = np.linalg.norm(phi, axis=-1)
     small = theta < SMALL_ANGLE

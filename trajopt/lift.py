@@ -34,6 +34,11 @@ SIGMA1 = np.diag([1.0, -1.0])
 SIGMA2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
+#: Largest n for which :func:`basis` is built: ``n^2`` matrices of size ``2^(n-1)`` (8 MB at
+#: n = 8, 4.8 GB at n = 12), so a larger request is refused rather than exhausting memory.
+MAX_N = 8
+
+
 def _kron_all(mats: list[Array]) -> Array:
     return reduce(np.kron, mats, np.ones((1, 1)))
 
@@ -65,13 +70,17 @@ def basis(n: int = 3) -> Array:
     -------
     ndarray, shape (n, n, m, m) with ``m = 2**(n-1)``; ``basis(n)[i, j]`` is ``A_{i+1, j+1}``.
     """
-    if not isinstance(n, int | np.integer) or n < 2:
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
         raise ValueError(f"basis(n) needs an integer n >= 2, got {n!r}")
+    if n > MAX_N:
+        raise ValueError(
+            f"basis(n) is limited to n <= {MAX_N} (the lift has size 2^(n-1) = {2 ** (n - 1)})"
+        )
     return _basis(int(n))
 
 
 def _n_from_lift_size(m: int) -> int:
-    n = int(round(np.log2(m))) + 1
+    n = int(round(np.log2(m))) + 1 if m >= 2 else 0
     if m < 2 or 2 ** (n - 1) != m:
         raise ValueError(f"lift matrices must be 2^(n-1) x 2^(n-1) with n >= 2, got size {m}")
     return n
@@ -181,7 +190,7 @@ def rotation_from_unit_vector(q: ArrayLike) -> Array:
     ndarray, shape (..., n, n)
     """
     q = np.asarray(q, dtype=float)
-    if q.shape[-1] not in (2, 4):
+    if q.ndim < 1 or q.shape[-1] not in (2, 4):
         raise ValueError(
             f"rotation_from_unit_vector needs q of length 2 (SO(2)) or 4 (SO(3)), got {q.shape}; "
             "rank-one lifts do not map into SO(n) for n >= 4"

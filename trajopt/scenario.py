@@ -78,13 +78,21 @@ def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
 
 
 def check_spd(name: str, W: Array) -> None:
-    """Raise unless ``W`` is symmetric positive definite."""
-    if not np.allclose(W, W.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(W).max()))):
-        raise ScenarioError(f"{name}: weight matrix is not symmetric")
-    eig = np.linalg.eigvalsh(0.5 * (W + W.T))
+    """Raise unless ``W`` is symmetric positive definite (tests on ``W / max|W|``, so the verdict
+    does not depend on the units of the weight)."""
+    scale = float(np.abs(W).max())
+    if scale == 0:
+        raise ScenarioError(f"{name}: weight matrix is not positive definite (W = 0)")
+    Wn = W / scale
+    asym = float(np.abs(Wn - Wn.T).max())
+    if asym > 1e-12:
+        raise ScenarioError(
+            f"{name}: weight matrix is not symmetric (max |W - W^T| / max |W| = {asym:.3g})"
+        )
+    eig = np.linalg.eigvalsh(0.5 * (Wn + Wn.T))
     if eig[0] <= 0:
         raise ScenarioError(
-            f"{name}: weight matrix is not positive definite (min eig {eig[0]:.3g})"
+            f"{name}: weight matrix is not positive definite (min eig {eig[0] * scale:.3g})"
         )
 
 
@@ -95,8 +103,7 @@ def check_edges(edges: Any, n: int) -> NDArray[np.int_]:
     except (ValueError, TypeError) as exc:
         raise ScenarioError(f"edges: {exc}") from None
     seen: set[tuple[int, int]] = set()
-    for i, j in e:
-        i, j = int(i), int(j)
+    for i, j in e.tolist():
         for a in (i, j):
             if a < 0 or a >= n:
                 raise ScenarioError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
@@ -110,13 +117,57 @@ def check_edges(edges: Any, n: int) -> NDArray[np.int_]:
     return e
 
 
+#: Relative tolerance of the coincidence test: two agents closer than ``COINCIDENT_RTOL *
+#: max|p|`` are at one point to within the rounding of the coordinates (relative, so a formation
+#: validates or not independently of its scale).
+COINCIDENT_RTOL = 1e-9
+#: Edge lengths must lie in this range: squares of shorter or longer ones underflow or overflow
+#: in ``|p_i - p_j| = sqrt(sum d^2)``.
+LENGTH_RANGE = (1e-150, 1e150)
+
+
 def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> None:
-    """Raise naming the edge whose two agents coincide (no bearing is defined)."""
+    """Raise naming the edge whose two agents coincide (no bearing is defined) or whose length
+    is outside :data:`LENGTH_RANGE`."""
     _, dist = relative_directions(positions, edges)
-    scale = max(1.0, float(np.abs(positions).max()))
-    for (i, j), d in zip(edges, dist, strict=True):
-        if not d > 1e-9 * scale:
+    scale = float(np.abs(positions).max())
+    lo, hi = LENGTH_RANGE
+    for (i, j), d in zip(edges.tolist(), dist, strict=True):
+        if not (d > COINCIDENT_RTOL * scale and d >= lo):
             raise ScenarioError(f"{name}: edge ({i}, {j}) joins coincident agents {i} and {j}")
+        if not d <= hi:
+            raise ScenarioError(
+                f"{name}: edge ({i}, {j}) has length {d:.3g}, beyond {hi:g} (overflows)"
+            )
+
+
+def check_distinct(name: str, positions: Array) -> None:
+    """Raise naming two agents at one point even when no edge joins them: two bodies cannot
+    share a point, and controllers that keep every pair apart (ConvexMPC) need a direction."""
+    n = len(positions)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(positions[i] - positions[j], axis=-1)
+    tol = max(COINCIDENT_RTOL * float(np.abs(positions).max()), LENGTH_RANGE[0])
+    bad = np.nonzero(~(d > tol))[0]
+    if bad.size:
+        a, b = int(i[bad[0]]), int(j[bad[0]])
+        raise ScenarioError(f"{name}: agents {a} and {b} coincide (distance {d[bad[0]]:.3g})")
+
+
+def check_consistent_target(
+    bearings_: Array, positions: Array, rotations: Array, edges: NDArray[np.int_]
+) -> None:
+    """Raise naming the first edge whose desired bearing is not the bearing of the desired
+    configuration (eq. (2)), beyond :data:`UNIT_TOL`."""
+    b = bearings(positions, rotations, edges)
+    err = np.linalg.norm(b - bearings_, axis=1)
+    bad = np.nonzero(~(err <= UNIT_TOL))[0]
+    if bad.size:
+        i, j = edges[bad[0]].tolist()
+        raise ScenarioError(
+            f"desired_bearings: edge ({i}, {j}) differs from the bearing of desired_positions "
+            f"by {err[bad[0]]:.3g} (tolerance {UNIT_TOL:g})"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,6 +227,7 @@ class Scenario:
                 )
         put(self, "desired_bearings", b)
         check_separation("positions", pos, e)
+        check_distinct("positions", pos)
         for key in ("step", "v_max", "omega_max"):
             val = getattr(self, key)
             if isinstance(val, bool) or not isinstance(val, int | float | np.floating | np.integer):
@@ -206,6 +258,9 @@ class Scenario:
             dr = _array("desired_rotations", self.desired_rotations, (n, 3, 3))
             check_rotations("desired_rotations", dr)
             put(self, "desired_rotations", dr)
+        target = self.target_configuration()
+        if target is not None:
+            check_consistent_target(b, target[0], target[1], e)
 
     # ------------------------------------------------------------------ derived quantities
     @property
@@ -318,11 +373,12 @@ _KEYS = {
 _REQUIRED = ("edges", "positions", "rotations")
 
 
-def from_dict(d: dict[str, Any], source: str = "scenario") -> Scenario:
+def from_dict(d: dict[str, Any], source: str = "scenario", _stacklevel: int = 2) -> Scenario:
     """Build a scenario from the TOML schema; errors name the key and ``source``.
 
     Either ``desired_bearings`` or ``desired_positions`` (with optional ``desired_rotations``,
-    default identity) must be given.
+    default identity) must be given. A target that is not infinitesimally bearing rigid is
+    allowed, with one :class:`NonRigidWarning` giving the rank and deficit.
     """
     if not isinstance(d, dict):
         raise ScenarioError(f"{source}: expected a table of keys")
@@ -362,9 +418,10 @@ def from_dict(d: dict[str, Any], source: str = "scenario") -> Scenario:
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
     try:
-        return Scenario(**kwargs)
+        s = Scenario(**kwargs)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+    return _warn_if_not_rigid(s, where=f"{source}: ", stacklevel=_stacklevel)
 
 
 def load(path: str | Path) -> Scenario:
@@ -380,7 +437,7 @@ def load(path: str | Path) -> Scenario:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: malformed TOML ({exc})") from None
-    return from_dict(d, source=str(path))
+    return from_dict(d, source=str(path), _stacklevel=3)
 
 
 # ---------------------------------------------------------------------- constructors
@@ -390,9 +447,14 @@ def from_configuration(
     positions: ArrayLike,
     rotations: ArrayLike,
     desired_rotations: ArrayLike | None = None,
+    _stacklevel: int = 2,
     **kwargs: Any,
 ) -> Scenario:
-    """Scenario whose desired bearings are read off a desired configuration (eq. (2))."""
+    """Scenario whose desired bearings are read off a desired configuration (eq. (2)).
+
+    A desired configuration that is not infinitesimally bearing rigid is allowed, with one
+    :class:`NonRigidWarning` giving the rank and deficit.
+    """
     dp = _array("desired_positions", desired_positions, (None, 3))
     n = dp.shape[0]
     dr = (
@@ -403,7 +465,7 @@ def from_configuration(
     e = check_edges(edges, n)
     check_separation("desired_positions", dp, e)
     check_rotations("desired_rotations", dr)
-    return Scenario(
+    s = Scenario(
         edges=e,
         desired_bearings=bearings(dp, dr, e),
         positions=positions,
@@ -412,16 +474,28 @@ def from_configuration(
         desired_rotations=dr,
         **kwargs,
     )
+    return _warn_if_not_rigid(s, stacklevel=_stacklevel)
 
 
-def _warn_if_not_rigid(s: Scenario) -> Scenario:
+def _warn_if_not_rigid(s: Scenario, where: str = "", stacklevel: int = 3) -> Scenario:
+    """Issue one :class:`NonRigidWarning` (rank and deficit) when the target is not rigid.
+
+    Called once per scenario by the builders (:func:`from_configuration`, :func:`from_dict`, so
+    :func:`load` and the built-ins), never by ``Scenario`` itself: ``dataclasses.replace`` and
+    :meth:`Scenario.with_initial_state` do not warn again.
+    """
     rep = s.rigidity()
     if not rep.rigid:
+        at = (
+            "desired formation"
+            if s.desired_positions is not None
+            else "formation (no desired_positions given: rigidity at the initial positions)"
+        )
         warnings.warn(
-            f"scenario '{s.name}': desired formation is not infinitesimally bearing rigid: "
+            f"{where}scenario '{s.name}': {at} is not infinitesimally bearing rigid: "
             + rep.summary(),
             NonRigidWarning,
-            stacklevel=3,
+            stacklevel=stacklevel + 1,
         )
     return s
 
@@ -468,20 +542,32 @@ def paper(seed: int = 0, **kwargs: Any) -> Scenario:
     :class:`NonRigidWarning` says so.
     """
     pos, rot = _paper_initial(seed)
-    s = from_configuration(
-        PAPER_EDGES, PAPER_DESIRED_POSITIONS, pos, rot, name="paper", seed=seed, **kwargs
+    return from_configuration(
+        PAPER_EDGES,
+        PAPER_DESIRED_POSITIONS,
+        pos,
+        rot,
+        name="paper",
+        seed=seed,
+        _stacklevel=3,
+        **kwargs,
     )
-    return _warn_if_not_rigid(s)
 
 
 def paper_rigid(seed: int = 0, **kwargs: Any) -> Scenario:
     """:func:`paper` with :data:`RIGID_EXTRA_EDGES` added: 20 edges, infinitesimally rigid."""
     pos, rot = _paper_initial(seed)
     edges = PAPER_EDGES + RIGID_EXTRA_EDGES
-    s = from_configuration(
-        edges, PAPER_DESIRED_POSITIONS, pos, rot, name="paper-rigid", seed=seed, **kwargs
+    return from_configuration(
+        edges,
+        PAPER_DESIRED_POSITIONS,
+        pos,
+        rot,
+        name="paper-rigid",
+        seed=seed,
+        _stacklevel=3,
+        **kwargs,
     )
-    return _warn_if_not_rigid(s)
 
 
 def rigid_graph(desired_positions: Array, degree: int, rng: np.random.Generator) -> list:
@@ -528,7 +614,9 @@ def random_rigid(
     pos = spread * rng.random((n, 3))
     rot = random_rotation(rng, n)
     kwargs.setdefault("name", f"random-rigid-{n}")
-    return from_configuration(edges, dp, pos, rot, desired_rotations=dr, seed=seed, **kwargs)
+    return from_configuration(
+        edges, dp, pos, rot, desired_rotations=dr, seed=seed, _stacklevel=3, **kwargs
+    )
 
 
 BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}

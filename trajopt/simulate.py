@@ -207,6 +207,12 @@ class Trajectory:
         )
 
 
+def _recordable(exc: BaseException) -> bool:
+    """Whether a controller's exception is a failed step: any ``Exception``, and a Rust panic
+    inside a solver (pyo3 raises it as ``PanicException``, a ``BaseException``)."""
+    return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
+
+
 def simulate(
     scenario: Scenario,
     controller: Controller,
@@ -239,6 +245,18 @@ def simulate(
     steps = scenario.steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
         raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
+    if stop_tol is not None and (
+        isinstance(stop_tol, bool)
+        or not isinstance(stop_tol, int | float | np.floating | np.integer)
+        or not stop_tol >= 0
+    ):
+        raise ValueError(f"stop_tol must be None or a number >= 0, got {stop_tol!r}")
+    if (
+        isinstance(min_separation, bool)
+        or not isinstance(min_separation, int | float | np.floating | np.integer)
+        or not 0 <= min_separation < 1
+    ):
+        raise ValueError(f"min_separation must be a number in [0, 1), got {min_separation!r}")
     n = scenario.n
     eps = scenario.step
     p = scenario.positions.copy()
@@ -270,7 +288,9 @@ def simulate(
             status = str(info.get("status", "optimal"))
             if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
                 status, v, w = "nonfinite_input", np.zeros((n, 3)), np.zeros((n, 3))
-        except Exception as exc:  # a failed step is recorded, the run goes on with zero input
+        except BaseException as exc:  # a failed step is recorded, the run goes on with zero input
+            if not _recordable(exc):
+                raise  # KeyboardInterrupt, SystemExit: whoever stops the run means it
             status = f"error: {type(exc).__name__}"
             info = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
             v, w = np.zeros((n, 3)), np.zeros((n, 3))
