@@ -70,7 +70,7 @@ import time
 import tomllib
 import warnings
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -868,3 +868,112 @@ def _run_sweep(
             ) from exc
     failed = [r["id"] for r in results if r["status"] != "ok"]  # type: ignore[index]
     return SweepResult(out, csv_path, results, computed, skipped, failed)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------- other kinds of runs
+def execute_task(
+    compute: Callable[[Any], dict[str, Any]], task: Any, out_dir: str | Path
+) -> dict[str, Any]:
+    """Compute one task of :func:`run_tasks` and write its result file at once (atomic rename).
+
+    The record is ``compute(task)`` plus ``"id"`` and ``"spec": task.to_dict()``, so that
+    :func:`read_result` recognises it exactly as it recognises a :class:`RunSpec`'s result.
+    """
+    record = {**compute(task), "id": task.id, "spec": task.to_dict()}
+    runs = Path(out_dir) / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(result_path(out_dir, task), json.dumps(record, allow_nan=False, indent=1))
+    return record
+
+
+def run_tasks(
+    tasks: Sequence[Any],
+    out_dir: str | Path,
+    compute: Callable[[Any], dict[str, Any]],
+    jobs: int = 1,
+    progress: bool | None = None,
+    desc: str = "runs",
+) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """Run (or resume) tasks that are not :class:`RunSpec` with the guarantees of :func:`run_sweep`.
+
+    A task is any picklable object with an ``id`` (letters, digits, ``._-``; unique) and a
+    ``to_dict()`` of JSON values; ``compute(task)`` (a module-level function, so that joblib's loky
+    processes can import it) returns its JSON-ready result dict. Each finished task is written at
+    once to ``<out_dir>/runs/<id>.json`` by :func:`execute_task`; a task whose result file holds
+    its spec is skipped; the output directory is locked; SIGINT/SIGTERM raise
+    :class:`SweepInterrupted` and a broken backend :class:`SweepError`, both after removing temp
+    files and with every finished result kept. ``jobs``: 1 in-process, more (or -1) joblib/loky.
+
+    Returns ``(results in task order, ids computed now, ids already done)``.
+    """
+    from tqdm.auto import tqdm
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
+        raise ValueError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
+    ids = Counter(t.id for t in tasks)
+    dup = [i for i, c in ids.items() if c > 1]
+    if dup:
+        raise ValueError(f"run_tasks: task id {dup[0]!r} appears {ids[dup[0]]} times")
+    out = Path(out_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    with _exclusive(out), _SignalGuard() as guard:
+        remove_stale_temp_files(out)
+        todo = [t for t in tasks if read_result(out, t) is None]
+        todo_ids = {t.id for t in todo}
+        skipped = [t.id for t in tasks if t.id not in todo_ids]
+        computed: list[str] = []
+
+        def finished() -> int:
+            return sum(read_result(out, t) is not None for t in tasks)
+
+        try:
+            bar = tqdm(
+                total=len(tasks),
+                initial=len(skipped),
+                desc=desc,
+                unit="run",
+                disable=None if progress is None else not progress,
+            )
+            with bar:
+                if not todo:
+                    it: Iterator[dict[str, Any]] = (r for r in ())
+                elif jobs == 1:
+                    it = (execute_task(compute, t, out) for t in todo)
+                else:
+                    from joblib import Parallel, delayed
+
+                    par = Parallel(
+                        n_jobs=jobs, backend="loky", return_as="generator_unordered", batch_size=1
+                    )
+                    it = par(delayed(execute_task)(compute, t, str(out)) for t in todo)
+                with contextlib.closing(it), warnings.catch_warnings():  # type: ignore[type-var]
+                    # loky replaces a worker whose memory grew by 300 MB since its first task
+                    # (long-horizon programs) and warns; it checks between tasks, none is lost
+                    warnings.filterwarnings("ignore", message="A worker stopped while some jobs")
+                    for record in it:
+                        computed.append(record["id"])
+                        bar.update(1)
+            results = [read_result(out, t) for t in tasks]
+            missing = [t.id for t, r in zip(tasks, results, strict=True) if r is None]
+            if missing:
+                raise SweepError(f"result file missing after the run: {missing[0]}")
+        except KeyboardInterrupt:
+            guard.stopping()
+            remove_stale_temp_files(out)
+            name = signal.Signals(guard.signum).name
+            n_done = finished()
+            raise SweepInterrupted(
+                f"{desc} interrupted by {name}: {n_done} of {len(tasks)} runs finished "
+                f"(in {out / 'runs'}); run it again to resume",
+                n_done,
+                len(tasks),
+                int(guard.signum),
+            ) from None
+        except Exception as exc:
+            remove_stale_temp_files(out)
+            msg = " ".join(str(exc).split())
+            raise SweepError(
+                f"{desc} stopped ({type(exc).__name__}: {msg}); {finished()} of {len(tasks)} "
+                f"runs finished (in {out / 'runs'}); run it again to resume"
+            ) from exc
+    return results, computed, skipped  # type: ignore[return-value]
