@@ -298,3 +298,63 @@ def test_bad_input_subprocess(tmp_path, argv):
     assert r.stdout == ""
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+
+
+# ---------------------------------------------------------------------- bench
+def _tiny_bench_config(level: str):
+    from trajopt.bench import BenchConfig
+
+    return BenchConfig(
+        level=level,
+        mpc_states=2,
+        mpc_horizon=2,
+        ipopt=True,
+        attitude_batch=2000,
+        attitude_repeats=1,
+        agents=(5, 7),
+        horizons=(1, 2),
+        scaling_steps=1,
+        case_budget_s=30.0,
+        total_budget_s=60.0,
+    )
+
+
+def test_bench_prints_table_and_writes_json(tmp_path, capsys, monkeypatch):
+    """The real benchmark code on tiny sizes (no timing asserted): every required key."""
+    from trajopt import bench
+
+    monkeypatch.setattr(
+        bench.BenchConfig, "make", classmethod(lambda cls, lv: _tiny_bench_config(lv))
+    )
+    for key, val in {
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+    }.items():
+        monkeypatch.setenv(key, val)  # in-process (no re-run with BLAS pinned)
+    out_json = tmp_path / "bench.json"
+    rc, out, err = call(capsys, "bench", "--quick", "--json", str(out_json), "--no-progress")
+    assert rc == 0, err
+    assert "MPC step, 7 agents, H = 2" in out and "fitted exponent" in out and "load average" in out
+    res = json.loads(out_json.read_text())
+    m = res["mpc_step"]
+    for key in ("agents", "horizon", "fast_median_s", "cvxpy_median_s", "ipopt_median_s",
+                "objective_rel_diff"):  # fmt: skip
+        assert key in m, key
+    assert m["agents"] == 7 and m["horizon"] == 2 and m["objective_rel_diff"] < 1e-6
+    assert res["attitude_batch"]["solves_per_s"] > 0
+    assert [(r["agents"], r["horizon"]) for r in res["scaling"]] == [(5, 1), (7, 1), (5, 2), (7, 2)]
+    for r in res["scaling"]:
+        assert r["median_s"] > 0 and r["peak_memory_mb"] > 0
+    assert res["scaling_fit"]["points"] == 4
+    assert len(res["machine_before"]["loadavg"]) == 3
+
+
+def test_bench_help_and_bad_json_path(tmp_path, capsys):
+    rc, out, err = call(capsys, "bench", "--help")
+    assert rc == 0 and "--quick" in out and "--json" in out
+    for bad, word in ((tmp_path / "nope" / "b.json", "does not exist"), (tmp_path, "directory")):
+        rc, out, err = call(capsys, "bench", "--json", str(bad))
+        assert rc == 2 and out == ""
+        lines = err.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: --json") and word in lines[0]

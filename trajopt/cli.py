@@ -1,4 +1,4 @@
-"""The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep`` and ``report``.
+"""The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep``, ``report`` and ``bench``.
 
 Bad input (a missing or malformed file, a wrong type in a TOML key, an unknown scenario or
 controller, a bad number, an unknown option) prints exactly one line ``error: ...`` on stderr and
@@ -201,6 +201,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_progress(p)
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "bench",
+        help="time the MPC step, the batched attitude relaxation and the scaling",
+        description="Benchmark: the fast and cvxpy ConvexMPC backends and IpoptMPC on the same "
+        "recorded states (7 agents, H = 10), maximize_alignment on a large batch, and the fast "
+        "MPC step for N up to 1000 agents and H up to 20 (cases predicted to exceed the budget "
+        "are listed, not run). Prints a table; --json writes every number with the machine "
+        "load. BLAS runs on one thread. --quick finishes within 5 minutes.",
+    )
+    p.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats (< 5 min)")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write results here")
+    _add_progress(p)
+    p.set_defaults(func=cmd_bench)
     return parser
 
 
@@ -453,6 +467,45 @@ def cmd_report(args: argparse.Namespace) -> int:
     paths = report.build(args.out, args.quick, progress=_progress(args))
     for path in paths:
         print(f"wrote {path}")
+    return 0
+
+
+#: Environment that pins BLAS/OpenMP to one thread; set before numpy loads, so ``trajopt bench``
+#: re-runs itself in a child process when the calling environment does not already have it.
+BENCH_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import os
+    import subprocess
+
+    if args.json is not None:
+        if args.json.is_dir():
+            raise UsageError(f"--json: {args.json} is a directory, give a file name")
+        parent = args.json.parent
+        if not parent.is_dir():
+            raise UsageError(f"--json: directory {parent} does not exist")
+    if any(os.environ.get(k) != v for k, v in BENCH_ENV.items()):
+        argv = ["bench"] + (["--quick"] if args.quick else [])
+        argv += [] if args.json is None else ["--json", str(args.json)]
+        argv += (
+            [] if args.progress is None else ["--progress" if args.progress else "--no-progress"]
+        )
+        env = {**os.environ, **BENCH_ENV}
+        return subprocess.run([sys.executable, "-m", "trajopt.cli", *argv], env=env).returncode
+    from trajopt import bench
+
+    show = _progress(args)
+    res = bench.run(
+        "quick" if args.quick else "full",
+        progress=(lambda msg: print(f"bench: {msg}", file=sys.stderr, flush=True))
+        if show
+        else None,
+    )
+    print(bench.format_table(res))
+    if args.json is not None:
+        bench.write_json(res, args.json)
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -1947,3 +1947,6 @@ __all__ = [
     "run_controllers",
     "write_csv",
 ]
+COMPARISON_SECTIONS.append(
+    Section("Performance", importlib.import_module("trajopt.bench").section_performance)
+)

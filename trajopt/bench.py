@@ -1,0 +1,993 @@
+"""Benchmarks (issue 6): the ConvexMPC step, the batched attitude relaxation, and scaling.
+
+``trajopt bench [--quick] [--json FILE]`` runs :func:`run` and prints :func:`format_table`. Three
+parts, all in one process, BLAS pinned to one thread (the command re-runs itself with
+``OPENBLAS_NUM_THREADS=1`` when the environment does not set it):
+
+* ``mpc_step``: 7 agents (``paper_rigid(0)``), H = 10. The states of one closed-loop run of the
+  fast backend are recorded; then ``ConvexMPC(backend="fast")``, ``ConvexMPC(backend="cvxpy")``
+  and ``IpoptMPC(horizon=10)`` each step through those same states (each from its own previous
+  plan, after one untimed warm-up step that includes cvxpy's compilation and CasADi's build), and
+  the wall time of every ``step`` call is recorded. The two ConvexMPC backends are run in lockstep
+  with the fast one given the reference's previous plan, so that both solve the same program at
+  every state: ``objective_rel_diff`` is the largest ``|f_fast - f_cvxpy| / |f_cvxpy|``.
+* ``attitude_batch``: :func:`trajopt.attitude.maximize_alignment` (``method="eig"``) on a batch of
+  random cost matrices, agent-solves per second; and, for comparison, :func:`top_eigenpair_4x4`,
+  a closed-form batched alternative to numpy's ``eigh`` proposed for that function.
+* ``scaling``: N in {7, 30, 100, 300, 1000} agents on random rigid sparse graphs
+  (:func:`sparse_rigid_scenario`, about 6 measured bearings per agent), H in {5, 10, 20}: median
+  wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory during the
+  case (Linux: ``VmHWM`` reset through ``/proc/self/clear_refs``), and the least-squares exponent
+  of time against N H on log axes. Cases are run by increasing N H; a case whose time, predicted
+  from the fit so far, exceeds the budget is recorded as skipped with its prediction, never
+  silently dropped.
+
+Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
+before and after) is stored with every result.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: Targets of issue 6 (measured here, never asserted in a test).
+TARGETS = {
+    "fast_median_s": 5e-3,
+    "speedup_vs_cvxpy": 20.0,
+    "speedup_vs_ipopt": 50.0,
+    "attitude_solves_per_s": 1e6,
+    "scaling_exponent": 1.15,
+    "n1000_h10_s": 1.0,
+}
+#: Measured bearings per agent aimed at by :func:`sparse_rigid_scenario` (issue 6: "about 6").
+DEGREE = 5
+
+
+def machine_info() -> dict[str, Any]:
+    """Where and how loaded: platform, CPUs, 1/5/15-minute load averages, thread settings."""
+    import importlib.metadata
+
+    versions = {}
+    for pkg in ("numpy", "scipy", "cvxpy", "clarabel", "casadi"):
+        try:
+            versions[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            versions[pkg] = None
+    return {
+        "platform": f"{platform.system()} {platform.machine()}",
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
+        "versions": versions,
+    }
+
+
+# ------------------------------------------------------------------------------ memory
+def _vm(key: str) -> float | None:
+    try:
+        text = Path("/proc/self/status").read_text()
+    except OSError:
+        return None
+    m = re.search(rf"{key}:\s+(\d+)\s+kB", text)
+    return int(m.group(1)) / 1024.0 if m else None
+
+
+def reset_peak_memory() -> bool:
+    """Reset the peak resident set size (``VmHWM``) of this process; False where unsupported."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return False
+    return True
+
+
+def peak_memory_mb() -> float | None:
+    """Peak resident set size of this process in MB since the last reset (Linux), or since start
+    (``ru_maxrss``) elsewhere."""
+    hwm = _vm("VmHWM")
+    if hwm is not None:
+        return hwm
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except (ImportError, OSError):  # pragma: no cover - not on Linux
+        return None
+
+
+# ------------------------------------------------------------------------------ scenarios
+def sparse_rigidity(
+    positions: Array, rotations: Array, edges: NDArray[np.int_], chunk: int = 256
+) -> dict[str, Any]:
+    """Infinitesimal bearing rigidity of a large sparse framework without a dense SVD.
+
+    The rigidity matrix ``B`` (eq. (5)) comes from :func:`trajopt.formation.rigidity_matrix`,
+    built for ``chunk`` edges at a time and stored sparse; the smallest eigenvalues of ``B^T B``
+    are found by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``). Rigid iff exactly the 7
+    trivial motions have ``sigma^2 < 1e-10 sigma_max^2`` (stricter than the dense test's
+    ``sigma < 1e-9 sigma_max``, which shift-invert cannot resolve).
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    from trajopt.formation import rigidity_matrix
+
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    blocks = [
+        sp.csr_matrix(rigidity_matrix(positions, rotations, edges[k : k + chunk]))
+        for k in range(0, len(edges), chunk)
+    ]
+    B = sp.vstack(blocks).tocsc()
+    BtB = (B.T @ B).tocsc()
+    top = float(eigsh(BtB, k=1, which="LA", return_eigenvectors=False)[0])
+    k = min(10, BtB.shape[0] - 2)
+    low = np.sort(eigsh(BtB, k=k, sigma=-1e-6 * top, which="LM", return_eigenvectors=False))
+    tol = 1e-10 * top
+    nullity = int(np.sum(low < tol))
+    return {
+        "rigid": nullity == 7,
+        "nullity": nullity,
+        "smallest_nonzero_singular_value": float(np.sqrt(max(low[nullity], 0.0)))
+        if nullity < k
+        else None,
+        "largest_singular_value": math.sqrt(top),
+    }
+
+
+def sparse_rigid_scenario(n: int, seed: int = 0, degree: int = DEGREE, check: bool = True):
+    """A random rigid target on a sparse symmetric graph, for any team size.
+
+    Desired positions uniform in a cube of side ``3 (n / 7)^(1/3)`` (the density of
+    :func:`trajopt.scenario.random_rigid` at 7 agents, kept as n grows), Haar-random desired
+    attitudes; every agent measures its ``degree`` nearest neighbours and is measured back (about
+    ``1.2 degree`` measured bearings per agent: 6.1-6.3 for ``degree = 5``); initial positions and
+    attitudes uniform and Haar-random like :func:`~trajopt.scenario.random_rigid`. If the graph is
+    not rigid (:func:`sparse_rigidity`), the degree is raised by one until it is.
+
+    :func:`trajopt.scenario.random_rigid` adds random edges one at a time with a dense rigidity
+    test each time, which took 10 minutes at n = 300 on this machine; this builder needs one
+    sparse test.
+    """
+    from scipy.spatial import cKDTree
+
+    from trajopt.formation import bearings
+    from trajopt.lie import random_rotation
+    from trajopt.scenario import Scenario
+
+    rng = np.random.default_rng(seed)
+    side = 3.0 * (n / 7.0) ** (1.0 / 3.0)
+    dp = side * rng.random((n, 3))
+    dr = random_rotation(rng, n)
+    pos = side * rng.random((n, 3))
+    rot = random_rotation(rng, n)
+    tree = cKDTree(dp)
+    rig: dict[str, Any] = {"rigid": None}
+    k = min(degree, n - 1)
+    while True:
+        _, idx = tree.query(dp, k=k + 1)
+        pairs = {(min(i, int(j)), max(i, int(j))) for i in range(n) for j in idx[i, 1:]}
+        edges = np.array([e for i, j in sorted(pairs) for e in ((i, j), (j, i))], dtype=int)
+        if check:
+            rig = sparse_rigidity(dp, dr, edges)
+        if not check or rig["rigid"] or k >= n - 1:
+            break
+        k += 1
+    sc = Scenario(
+        edges=edges,
+        desired_bearings=bearings(dp, dr, edges),
+        positions=pos,
+        rotations=rot,
+        desired_positions=dp,
+        desired_rotations=dr,
+        seed=seed,
+        name=f"sparse-rigid-{n}",
+    )
+    return sc, {"degree": k, "measured_per_agent": len(edges) / n, **rig}
+
+
+# ------------------------------------------------------------------------------ timing helpers
+def _median(xs: list[float]) -> float | None:
+    return float(np.median(xs)) if xs else None
+
+
+def record_states(scenario, controller, steps: int) -> list:
+    """States of one closed-loop run (``steps`` states, the initial one first)."""
+    from trajopt.simulate import State, simulate
+
+    tr = simulate(scenario, controller, steps=steps - 1)
+    return [State(k, tr.positions[k], tr.rotations[k]) for k in range(len(tr.positions))]
+
+
+def _timed_steps(controller, scenario, states: list, before: Callable | None = None) -> dict:
+    """Reset, one untimed warm-up step on the first state, reset, then time every step."""
+    t0 = time.perf_counter()
+    controller.reset(scenario)
+    controller.step(states[0])
+    first = time.perf_counter() - t0
+    controller.reset(scenario)
+    times, infos = [], []
+    for k, st in enumerate(states):
+        if before is not None:
+            before(k)
+        t = time.perf_counter()
+        _, _, info = controller.step(st)
+        times.append(time.perf_counter() - t)
+        infos.append(info)
+    return {"times": times, "infos": infos, "first_step_s": first}
+
+
+# ------------------------------------------------------------------------------ mpc_step
+def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> dict[str, Any]:
+    """Fast, cvxpy and IPOPT MPC steps on the same recorded states of ``paper_rigid(0)``."""
+    from trajopt import scenario as S
+    from trajopt.controllers.convex import ConvexMPC
+
+    sc = S.paper_rigid(0)
+    seq = record_states(sc, ConvexMPC(horizon=horizon), states)
+    fast = ConvexMPC(horizon=horizon, backend="fast")
+    ref = ConvexMPC(horizon=horizon, backend="cvxpy")
+    # lockstep: before the fast step at state k, give it the reference's plan of step k - 1, so
+    # that both solve the same program (same nominal) at every state
+    fast_times, ref_times, rel, du, statuses = [], [], [], [], []
+    for c in (fast, ref):
+        c.reset(sc)
+    t0 = time.perf_counter()
+    ref.step(seq[0])  # warm-up: compiles the cvxpy problem
+    ref_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fast.step(seq[0])
+    fast_first = time.perf_counter() - t0
+    for c in (fast, ref):
+        c.reset(sc)
+    for st in seq:
+        if ref._plan_v is not None:
+            fast._plan_v, fast._plan_w = ref._plan_v.copy(), ref._plan_w.copy()
+        t = time.perf_counter()
+        vf, wf, a = fast.step(st)
+        fast_times.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        vc, wc, b = ref.step(st)
+        ref_times.append(time.perf_counter() - t)
+        statuses.append((a["status"], b["status"]))
+        if "objective" in a and "objective" in b:
+            rel.append(abs(a["objective"] - b["objective"]) / max(1e-300, abs(b["objective"])))
+            du.append(float(max(np.abs(vf - vc).max(), np.abs(wf - wc).max())))
+    out: dict[str, Any] = {
+        "agents": sc.n,
+        "horizon": horizon,
+        "states": len(seq),
+        "fast_median_s": _median(fast_times),
+        "cvxpy_median_s": _median(ref_times),
+        "ipopt_median_s": None,
+        "objective_rel_diff": max(rel) if rel else None,
+        "objective_rel_diff_median": _median(rel),
+        "first_input_diff_max": max(du) if du else None,
+        "first_input_diff_median": _median(du),
+        "fast_times_s": fast_times,
+        "cvxpy_times_s": ref_times,
+        "fast_first_step_s": fast_first,
+        "cvxpy_first_step_s": ref_first,
+        "fast_not_optimal": sum(s[0] != "optimal" for s in statuses),
+        "cvxpy_not_optimal": sum(s[1] != "optimal" for s in statuses),
+    }
+    if ipopt:
+        try:
+            from trajopt.controllers.ipopt import IpoptMPC
+        except ImportError as exc:  # pragma: no cover - casadi is a dependency
+            out["ipopt_error"] = f"{type(exc).__name__}: {exc}"
+        else:
+            r = _timed_steps(IpoptMPC(horizon=horizon), sc, seq)
+            out["ipopt_median_s"] = _median(r["times"])
+            out["ipopt_times_s"] = r["times"]
+            out["ipopt_first_step_s"] = r["first_step_s"]
+            out["ipopt_not_optimal"] = sum(i["status"] != "optimal" for i in r["infos"])
+    f = out["fast_median_s"]
+    out["speedup_vs_cvxpy"] = out["cvxpy_median_s"] / f if f else None
+    out["speedup_vs_ipopt"] = out["ipopt_median_s"] / f if f and out["ipopt_median_s"] else None
+    return out
+
+
+# ------------------------------------------------------------------------------ attitude batch
+def top_eigenpair_4x4(M: Array, iters: int = 10) -> tuple[Array, Array, Array]:
+    """Largest eigenvalue, a unit eigenvector and the eigengap of symmetric 4 x 4 matrices.
+
+    Closed form, vectorised over leading axes, entries stored as 16 contiguous rows (proposed as
+    a faster path for the ``eig`` method of :func:`trajopt.attitude.maximize_alignment`; not used
+    there). Davenport's q-method solved as in QUEST (Shuster and Oh, J. Guidance Control 1981):
+    Newton's method on the characteristic polynomial ``p(l) = det(l I - A)`` of the traceless
+    part ``A``, from the upper bound ``sqrt(3/4 |A|_F^2)`` (all roots real, so the iterates
+    decrease monotonically to the largest root); the eigenvector is the column of
+    ``adj(A - l I)`` with the largest diagonal entry (``adj = prod_{i > 1} (l_i - l) eta eta^T``
+    for a simple root); the second eigenvalue is the largest root of the deflated cubic
+    (trigonometric form). Matrices whose iteration has not converged after ``iters`` steps or
+    whose adjugate nearly vanishes (a repeated top eigenvalue) are handed to
+    ``numpy.linalg.eigh``.
+
+    Returns
+    -------
+    lam (...,), eta (..., 4), gap (...,) = lambda_1 - lambda_2
+    """
+    M = np.asarray(M, dtype=float)
+    lead = M.shape[:-2]
+    F = M.reshape(-1, 16)
+    S = np.ascontiguousarray(0.5 * (F + F[:, _TRANSPOSE16]).T)  # (16, N)
+    shift = 0.25 * (S[0] + S[5] + S[10] + S[15])
+    for d in (0, 5, 10, 15):
+        S[d] -= shift
+    a = [[S[4 * i + j] for j in range(4)] for i in range(4)]
+    t2 = np.einsum("kn,kn->n", S, S)  # tr(A^2)
+    sm, cm = _minors(a)
+    # p(l) = l^4 + c2 l^2 + c1 l + c0: c2 = -tr(A^2) / 2, c1 = -tr(adj A), c0 = det A
+    c2 = -0.5 * t2
+    c1 = -(
+        (a[1][1] * cm[5] - a[1][2] * cm[4] + a[1][3] * cm[3])
+        + (a[0][0] * cm[5] - a[0][2] * cm[2] + a[0][3] * cm[1])
+        + (a[3][0] * sm[4] - a[3][1] * sm[2] + a[3][3] * sm[0])
+        + (a[2][0] * sm[3] - a[2][1] * sm[1] + a[2][2] * sm[0])
+    )
+    c0 = (
+        sm[0] * cm[5]
+        - sm[1] * cm[4]
+        + sm[2] * cm[3]
+        + sm[3] * cm[2]
+        - sm[4] * cm[1]
+        + sm[5] * cm[0]
+    )
+    lam = np.sqrt(0.75 * t2)
+    scale = np.maximum(lam, 1e-300)
+    step = lam
+    for _ in range(iters):
+        l2 = lam * lam
+        p = ((l2 + c2) * lam + c1) * lam + c0
+        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
+        step = np.where(dp > 0, p / np.where(dp > 0, dp, 1.0), 0.0)
+        lam = lam - step
+    converged = np.abs(step) <= 1e-11 * scale
+    b = [[a[i][j] - lam if i == j else a[i][j] for j in range(4)] for i in range(4)]
+    adj = _adjugate(b, *_minors(b))
+    j = np.argmax(np.stack([adj[k][k] for k in range(4)]), axis=0)
+    eta = np.stack([np.choose(j, adj[k]) for k in range(4)], axis=1)  # (N, 4)
+    norm = np.sqrt(np.einsum("ni,ni->n", eta, eta))
+    ok = converged & (norm > 1e-8 * scale**3)
+    eta /= np.where(ok, norm, 1.0)[:, None]
+    # the other roots: p(l) / (l - lam) = l^3 + lam l^2 + (c2 + lam^2) l + (c1 + lam c2 + lam^3)
+    second = _largest_cubic_root(lam, c2 + lam * lam, c1 + lam * c2 + lam**3)
+    gap = lam - second
+    bad = np.nonzero(~ok)[0]
+    if bad.size:
+        w, V = np.linalg.eigh(S.T[bad].reshape(-1, 4, 4))
+        lam[bad] = w[:, -1]
+        eta[bad] = V[:, :, -1]
+        gap[bad] = w[:, -1] - w[:, -2]
+    return (lam + shift).reshape(lead), eta.reshape(lead + (4,)), gap.reshape(lead)
+
+
+_TRANSPOSE16 = np.arange(16).reshape(4, 4).T.ravel()
+
+
+def _minors(a: list[list[Array]]) -> tuple[list[Array], list[Array]]:
+    """The 2 x 2 minors of rows 0-1 (``s``) and rows 2-3 (``c``) of a 4 x 4 matrix."""
+    s = [
+        a[0][0] * a[1][1] - a[1][0] * a[0][1],
+        a[0][0] * a[1][2] - a[1][0] * a[0][2],
+        a[0][0] * a[1][3] - a[1][0] * a[0][3],
+        a[0][1] * a[1][2] - a[1][1] * a[0][2],
+        a[0][1] * a[1][3] - a[1][1] * a[0][3],
+        a[0][2] * a[1][3] - a[1][2] * a[0][3],
+    ]
+    c = [
+        a[2][0] * a[3][1] - a[3][0] * a[2][1],
+        a[2][0] * a[3][2] - a[3][0] * a[2][2],
+        a[2][0] * a[3][3] - a[3][0] * a[2][3],
+        a[2][1] * a[3][2] - a[3][1] * a[2][2],
+        a[2][1] * a[3][3] - a[3][1] * a[2][3],
+        a[2][2] * a[3][3] - a[3][2] * a[2][3],
+    ]
+    return s, c
+
+
+def _adjugate(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[list[Array]]:
+    """Adjugate (transposed cofactor matrix) of a 4 x 4 matrix from its 2 x 2 minors."""
+    return [
+        [
+            a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3],
+            -a[0][1] * c[5] + a[0][2] * c[4] - a[0][3] * c[3],
+            a[3][1] * s[5] - a[3][2] * s[4] + a[3][3] * s[3],
+            -a[2][1] * s[5] + a[2][2] * s[4] - a[2][3] * s[3],
+        ],
+        [
+            -a[1][0] * c[5] + a[1][2] * c[2] - a[1][3] * c[1],
+            a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
+            -a[3][0] * s[5] + a[3][2] * s[2] - a[3][3] * s[1],
+            a[2][0] * s[5] - a[2][2] * s[2] + a[2][3] * s[1],
+        ],
+        [
+            a[1][0] * c[4] - a[1][1] * c[2] + a[1][3] * c[0],
+            -a[0][0] * c[4] + a[0][1] * c[2] - a[0][3] * c[0],
+            a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0],
+            -a[2][0] * s[4] + a[2][1] * s[2] - a[2][3] * s[0],
+        ],
+        [
+            -a[1][0] * c[3] + a[1][1] * c[1] - a[1][2] * c[0],
+            a[0][0] * c[3] - a[0][1] * c[1] + a[0][2] * c[0],
+            -a[3][0] * s[3] + a[3][1] * s[1] - a[3][2] * s[0],
+            a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0],
+        ],
+    ]
+
+
+def _largest_cubic_root(b2: Array, b1: Array, b0: Array) -> Array:
+    """Largest root of ``l^3 + b2 l^2 + b1 l + b0`` with three real roots (Viete)."""
+    s = b2 / 3.0
+    p = b1 - 3.0 * s * s  # depressed cubic t^3 + p t + q with l = t - s
+    q = 2.0 * s**3 - s * b1 + b0
+    r = np.sqrt(np.maximum(-p / 3.0, 0.0))
+    safe = np.where(r > 0, r, 1.0)
+    arg = np.where(r > 0, -q / (2.0 * safe**3), 0.0)
+    theta = np.arccos(np.clip(arg, -1.0, 1.0)) / 3.0
+    return 2.0 * r * np.cos(theta) - s
+
+
+def alignment_eig_closed_form(C: Array) -> tuple[Array, Array, Array]:
+    """Lemma 1 with :func:`top_eigenpair_4x4`: rotations ``A(eta eta^T)``, values
+    ``lambda_max(A^dagger(C))`` and eigengaps, batched (``A^dagger`` and ``A`` as one matrix
+    product each with the 9 x 16 basis of :func:`trajopt.lift.basis`)."""
+    from trajopt.lift import basis
+
+    C = np.asarray(C, dtype=float)
+    lead = C.shape[:-2]
+    Bm = basis(3).reshape(9, 16)
+    Mf = C.reshape(-1, 9) @ Bm
+    lam, eta, gap = top_eigenpair_4x4(Mf.reshape(-1, 4, 4))
+    Z = (eta[:, :, None] * eta[:, None, :]).reshape(-1, 16)
+    R = (Z @ Bm.T).reshape(lead + (3, 3))
+    return R, lam.reshape(lead), gap.reshape(lead)
+
+
+def bench_attitude_batch(batch: int = 1_000_000, repeats: int = 3, seed: int = 0) -> dict:
+    """Agent-solves per second of ``maximize_alignment(C, method="eig")`` on ``batch`` random
+    cost matrices (each the alignment cost of 4 random bearings), and of the closed-form
+    :func:`top_eigenpair_4x4` path with its largest deviation from ``eigh``."""
+    from trajopt.attitude import alignment_cost, maximize_alignment
+
+    rng = np.random.default_rng(seed)
+    g = rng.normal(size=(batch, 4, 3))
+    b = rng.normal(size=(batch, 4, 3))
+    g /= np.linalg.norm(g, axis=-1, keepdims=True)
+    b /= np.linalg.norm(b, axis=-1, keepdims=True)
+    C = alignment_cost(g, b)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = maximize_alignment(C, method="eig")
+        times.append(time.perf_counter() - t)
+    ptimes = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        R, lam, gap = alignment_eig_closed_form(C)
+        ptimes.append(time.perf_counter() - t)
+    value = np.einsum("nij,nij->n", C, R)
+    return {
+        "batch": batch,
+        "repeats": repeats,
+        "solves_per_s": batch / float(np.median(times)),
+        "proposed_solves_per_s": batch / float(np.median(ptimes)),
+        "proposed_max_value_error": float(np.max(np.abs(value - res.value))),
+        "proposed_max_eigenvalue_error": float(np.max(np.abs(lam - res.eigenvalues[:, -1]))),
+        "proposed_max_eigengap_error": float(np.max(np.abs(gap - res.eigengap))),
+        "proposed_max_rotation_error_unique": float(
+            np.max(np.abs(R - res.rotation)[res.unique], initial=0.0)
+        ),
+    }
+
+
+# ------------------------------------------------------------------------------ scaling
+def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[str, Any]:
+    """Median wall time of a fast ConvexMPC step (``steps`` closed-loop steps) and peak memory."""
+    from trajopt.controllers.convex import ConvexMPC
+    from trajopt.simulate import simulate
+
+    sc, graph = sparse_rigid_scenario(n, seed)
+    c = ConvexMPC(horizon=horizon)
+    base = _vm("VmRSS")
+    reset = reset_peak_memory()
+    t0 = time.perf_counter()
+    c.reset(sc)
+    build = time.perf_counter() - t0
+    tr = simulate(sc, c, steps=steps)
+    times = [float(i["wall_time"]) for i in tr.info]
+    solver = [float(i["solver_time"]) for i in tr.info]
+    peak = peak_memory_mb()
+    return {
+        "agents": n,
+        "horizon": horizon,
+        "median_s": _median(times),
+        "peak_memory_mb": peak,
+        "memory_above_start_mb": None if (peak is None or base is None) else peak - base,
+        "peak_memory_is_per_case": reset,
+        "steps": len(times),
+        "times_s": times,
+        "solver_median_s": _median(solver),
+        "iterations": [int(i["iterations"]) for i in tr.info],
+        "statuses": [str(s) for s in tr.status],
+        "build_s": build,
+        "edges": int(sc.m),
+        "variables": int(c._program.nx),
+        "constraints": int(c._program.nrows),
+        "graph": graph,
+    }
+
+
+def fit_exponent(rows: list[dict]) -> dict[str, float] | None:
+    """Least squares ``log t = a + b log(N H)`` over the measured rows; ``b`` is the exponent."""
+    pts = [(r["agents"] * r["horizon"], r["median_s"]) for r in rows if r.get("median_s")]
+    if len(pts) < 2:
+        return None
+    x = np.log([p[0] for p in pts])
+    y = np.log([p[1] for p in pts])
+    b, a = np.polyfit(x, y, 1)
+    resid = y - (a + b * x)
+    return {
+        "exponent": float(b),
+        "log_intercept": float(a),
+        "rms_log_residual": float(np.sqrt(np.mean(resid**2))),
+        "points": len(pts),
+    }
+
+
+def bench_scaling(
+    agents: tuple[int, ...],
+    horizons: tuple[int, ...],
+    steps: int,
+    budget_s: float,
+    progress: Callable[[str], None] | None = None,
+    total_budget_s: float = math.inf,
+) -> tuple[list[dict], dict | None]:
+    """Every (N, H) by increasing N H; cases predicted (from the fit of the measured ones) to
+    need more than ``budget_s`` for their ``steps`` solves, or to end beyond ``total_budget_s``
+    since the start, are skipped and recorded with the prediction."""
+    cases = sorted(((n, h) for n in agents for h in horizons), key=lambda c: (c[0] * c[1], c[0]))
+    rows: list[dict] = []
+    start = time.perf_counter()
+    for n, h in cases:
+        fit = fit_exponent([r for r in rows if not r.get("skipped")])
+        if fit is not None:
+            pred = math.exp(fit["log_intercept"]) * (n * h) ** fit["exponent"]
+            left = total_budget_s - (time.perf_counter() - start)
+            if pred * steps > min(budget_s, left):
+                rows.append(
+                    {
+                        "agents": n,
+                        "horizon": h,
+                        "median_s": None,
+                        "peak_memory_mb": None,
+                        "skipped": True,
+                        "predicted_s": pred,
+                        "reason": f"not run: predicted {pred:.3g} s per step (fit of the "
+                        f"measured cases), {steps} steps exceed the budget "
+                        f"({min(budget_s, left):.0f} s left for this case)",
+                    }
+                )
+                if progress:
+                    progress(f"scaling N={n} H={h}: skipped (predicted {pred:.3g} s/step)")
+                continue
+        if progress:
+            progress(f"scaling N={n} H={h} ...")
+        rows.append(scaling_case(n, h, steps=steps))
+        if progress:
+            progress(f"scaling N={n} H={h}: median {rows[-1]['median_s']:.3g} s")
+    return rows, fit_exponent([r for r in rows if not r.get("skipped")])
+
+
+# ------------------------------------------------------------------------------ run
+@dataclass(frozen=True)
+class BenchConfig:
+    """Sizes of one benchmark run (:meth:`make`: ``"full"``, ``"quick"``, ``"report"``)."""
+
+    level: str
+    mpc_states: int
+    mpc_horizon: int
+    ipopt: bool
+    attitude_batch: int
+    attitude_repeats: int
+    agents: tuple[int, ...]
+    horizons: tuple[int, ...]
+    scaling_steps: int
+    case_budget_s: float
+    total_budget_s: float
+
+    @classmethod
+    def make(cls, level: str) -> BenchConfig:
+        sizes: dict[str, dict[str, Any]] = {
+            "full": {
+                "mpc_states": 20,
+                "mpc_horizon": 10,
+                "ipopt": True,
+                "attitude_batch": 1_000_000,
+                "attitude_repeats": 5,
+                "agents": (7, 30, 100, 300, 1000),
+                "horizons": (5, 10, 20),
+                "scaling_steps": 4,
+                "case_budget_s": 600.0,
+                "total_budget_s": 3600.0,
+            },
+            "quick": {
+                "mpc_states": 6,
+                "mpc_horizon": 10,
+                "ipopt": True,
+                "attitude_batch": 200_000,
+                "attitude_repeats": 3,
+                "agents": (7, 30, 100),
+                "horizons": (5, 10, 20),
+                "scaling_steps": 2,
+                "case_budget_s": 40.0,
+                "total_budget_s": 150.0,
+            },
+            "report": {
+                "mpc_states": 3,
+                "mpc_horizon": 3,
+                "ipopt": True,
+                "attitude_batch": 50_000,
+                "attitude_repeats": 2,
+                "agents": (7, 15, 30),
+                "horizons": (2, 4),
+                "scaling_steps": 1,
+                "case_budget_s": 5.0,
+                "total_budget_s": 30.0,
+            },
+        }
+        if level in sizes:
+            return cls(level=level, **sizes[level])
+        raise ValueError(f"unknown benchmark level {level!r} (full, quick, report)")
+
+
+def run(
+    level: str = "full",
+    progress: Callable[[str], None] | None = None,
+    mpc: bool = True,
+    ipopt: bool = True,
+) -> dict[str, Any]:
+    """Run the benchmark at ``level`` (see :class:`BenchConfig`) and return the JSON-able result.
+
+    ``mpc=False`` skips the MPC-step comparison (``mpc_step`` is then None), ``ipopt=False`` its
+    IPOPT part.
+    """
+    cfg = BenchConfig.make(level)
+    say = progress or (lambda s: None)
+    started = time.perf_counter()
+    out: dict[str, Any] = {
+        "level": level,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        "machine_before": machine_info(),
+        "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+        "targets": TARGETS,
+    }
+    out["mpc_step"] = None
+    if mpc:
+        say(f"mpc_step: {cfg.mpc_states} states, H = {cfg.mpc_horizon} ...")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # cvxpy's "solution may be inaccurate" on retries
+            out["mpc_step"] = bench_mpc_step(cfg.mpc_states, cfg.mpc_horizon, cfg.ipopt and ipopt)
+    say("attitude_batch ...")
+    out["attitude_batch"] = bench_attitude_batch(cfg.attitude_batch, cfg.attitude_repeats)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rows, fit = bench_scaling(
+            cfg.agents,
+            cfg.horizons,
+            cfg.scaling_steps,
+            cfg.case_budget_s,
+            progress,
+            total_budget_s=cfg.total_budget_s,
+        )
+    out["scaling"] = rows
+    out["scaling_fit"] = fit
+    n1000 = next((r for r in rows if r["agents"] == 1000 and r["horizon"] == 10), None)
+    out["n1000_h10_s"] = None if n1000 is None else n1000.get("median_s")
+    if n1000 is not None and n1000.get("skipped"):
+        out["n1000_h10_predicted_s"] = n1000["predicted_s"]
+    out["machine_after"] = machine_info()
+    out["seconds"] = time.perf_counter() - started
+    return out
+
+
+def _s(x: float | None, unit: str = "s") -> str:
+    if x is None:
+        return "-"
+    if unit == "s":
+        return f"{x * 1e3:.3g} ms" if x < 1 else f"{x:.3g} s"
+    return f"{x:.3g}"
+
+
+def format_table(res: dict[str, Any]) -> str:
+    """The human-readable summary printed by ``trajopt bench``."""
+    m = res["mpc_step"]
+    a = res["attitude_batch"]
+    load = res["machine_before"]["loadavg"]
+    lines = [
+        f"trajopt bench ({res['level']}), {res['date']}, {res['machine_before']['cpus']} CPUs, "
+        f"load average {' '.join(f'{x:.2f}' for x in load) if load else '-'}",
+        "",
+    ]
+    if m is None:
+        lines += ["MPC step: not run", ""]
+    else:
+        lines += [
+            f"MPC step, {m['agents']} agents, H = {m['horizon']}, {m['states']} recorded states "
+            "(median wall time of ConvexMPC.step / IpoptMPC.step)",
+            f"  fast (Clarabel, fixed pattern)  {_s(m['fast_median_s']):>10}   "
+            f"target <= {_s(TARGETS['fast_median_s'])}",
+            f"  cvxpy reference (DPP)           {_s(m['cvxpy_median_s']):>10}   "
+            f"speed-up {_s(m['speedup_vs_cvxpy'], '')}x "
+            f"(target >= {TARGETS['speedup_vs_cvxpy']:g}x)",
+            f"  IpoptMPC                        {_s(m['ipopt_median_s']):>10}   "
+            f"speed-up {_s(m['speedup_vs_ipopt'], '')}x "
+            f"(target >= {TARGETS['speedup_vs_ipopt']:g}x)",
+            f"  objective rel. diff fast/cvxpy  max {_s(m['objective_rel_diff'], '')}, "
+            f"first inputs max diff {_s(m['first_input_diff_max'], '')}",
+            "",
+        ]
+    lines += [
+        f"Attitude relaxation batch ({a['batch']} agents): maximize_alignment(eig) "
+        f"{a['solves_per_s']:.3g} solves/s (target >= {TARGETS['attitude_solves_per_s']:.0e}); "
+        f"closed-form top eigenpair (proposed) {a['proposed_solves_per_s']:.3g} solves/s, "
+        f"max value error {a['proposed_max_value_error']:.1e}",
+        "",
+        "Scaling (fast ConvexMPC, sparse random rigid graphs, ~6 bearings per agent)",
+        f"  {'N':>5} {'H':>3} {'N*H':>6} {'median/step':>12} {'peak MB':>8}  note",
+    ]
+    for r in res["scaling"]:
+        note = r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"])))
+        lines.append(
+            f"  {r['agents']:>5} {r['horizon']:>3} {r['agents'] * r['horizon']:>6} "
+            f"{_s(r['median_s']):>12} {_s(r.get('peak_memory_mb'), ''):>8}  {note}"
+        )
+    fit = res["scaling_fit"]
+    lines.append(
+        "  fitted exponent of time vs N*H: "
+        + ("-" if fit is None else f"{fit['exponent']:.2f} over {fit['points']} cases")
+        + f" (target <= {TARGETS['scaling_exponent']})"
+    )
+    big = res.get("n1000_h10_s")
+    pred = res.get("n1000_h10_predicted_s")
+    lines.append(
+        "  1000 agents, H = 10: "
+        + (
+            _s(big)
+            if big is not None
+            else ("not run" + (f", predicted {_s(pred)}" if pred else ""))
+        )
+        + f" per step (target <= {_s(TARGETS['n1000_h10_s'])})"
+    )
+    lines.append(f"\n(total {res['seconds']:.0f} s)")
+    return "\n".join(lines)
+
+
+def write_json(res: dict[str, Any], path: str | Path) -> Path:
+    """Write the result atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(res), indent=1))
+    tmp.replace(path)
+    return path
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ------------------------------------------------------------------------------ report section
+def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
+    """The performance page of ``comparison.pdf`` (registered in ``trajopt.report``).
+
+    Uses ``out_dir/bench.json`` when it exists (``trajopt bench --json reports/bench.json``,
+    ``make bench``) and says so; otherwise runs a reduced benchmark here: level ``"report"`` for
+    a quick report, ``"quick"`` for a full one (MPC step comparison only when ``mpc`` is among
+    the report's controllers, IPOPT only when ``ipopt`` is).
+    """
+    from trajopt.report import Table
+
+    path = Path(out_dir) / "bench.json"
+    if path.exists():
+        res = json.loads(path.read_text())
+        source = (
+            f"Numbers from {path.name}, written by 'trajopt bench' (level {res['level']}) on "
+            f"{res['date']}."
+        )
+    else:
+        level = "report" if cfg.quick else "quick"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = run(level, mpc="mpc" in cfg.controllers, ipopt="ipopt" in cfg.controllers)
+        source = (
+            f"Numbers measured while this report was built (benchmark level '{level}'; "
+            "'trajopt bench' runs the full one and writes bench.json, which this page then uses)."
+        )
+    mach = res["machine_before"]
+    load = mach.get("loadavg") or []
+    pdf.paragraph(
+        [
+            source + f" Machine: {mach['platform']}, {mach['cpus']} CPUs, BLAS threads "
+            f"{mach.get('OPENBLAS_NUM_THREADS') or 'default'}, load average "
+            f"{', '.join(f'{x:.2f}' for x in load) or '-'} (1, 5, 15 min) before the run: timings "
+            "on a shared machine are upper bounds of what an idle one gives.",
+            "The fast backend (ConvexMPC(backend='fast'), trajopt.controllers.fast) solves the "
+            "same program as the cvxpy reference, assembled once in Clarabel's standard form with "
+            "a fixed sparsity pattern; each step only refills the numbers and calls Clarabel's "
+            "in-place data update. Both backends use the same Clarabel settings, retries and "
+            "fallback. An MPC step is a full interior-point solve: about 15-20 iterations, each "
+            "dominated by one sparse LDL factorisation of the KKT system.",
+        ]
+    )
+    summary: dict[str, Any] = {"source": source, "level": res["level"]}
+    m = res.get("mpc_step")
+    if m is not None:
+        rows = [
+            ["fast (Clarabel, fixed pattern)", m["fast_median_s"], 1.0, TARGETS["fast_median_s"]],
+            ["cvxpy reference (DPP)", m["cvxpy_median_s"], m["speedup_vs_cvxpy"], None],
+            ["IpoptMPC", m["ipopt_median_s"], m["speedup_vs_ipopt"], None],
+        ]
+        pdf.table(
+            Table(
+                f"MPC step, {m['agents']} agents, H = {m['horizon']}, {m['states']} states",
+                ["controller", "median s per step", "time / fast", "target s"],
+                rows,
+                caption=(
+                    f"Targets: fast <= {TARGETS['fast_median_s'] * 1e3:g} ms, >= "
+                    f"{TARGETS['speedup_vs_cvxpy']:g}x faster than cvxpy, >= "
+                    f"{TARGETS['speedup_vs_ipopt']:g}x faster than IPOPT. Largest relative "
+                    f"objective difference fast/cvxpy {_s(m['objective_rel_diff'], '')}, "
+                    f"largest first-input difference {_s(m['first_input_diff_max'], '')} "
+                    "(within the solvers' tolerance; see tests/test_fast.py)."
+                ),
+                csv="performance_mpc_step.csv",
+            )
+        )
+        summary["mpc_step"] = {k: m[k] for k in m if not k.endswith("times_s")}
+    a = res["attitude_batch"]
+    pdf.paragraph(
+        f"Batched attitude relaxation (Lemma 1, {a['batch']} cost matrices): "
+        f"maximize_alignment(method='eig') {a['solves_per_s']:.3g} agent-solves per second "
+        f"(numpy eigh on (N, 4, 4)); the closed-form top eigenpair proposed in trajopt.bench "
+        f"(QUEST-style Newton on the characteristic polynomial and an adjugate column) "
+        f"{a['proposed_solves_per_s']:.3g} per second, largest value difference "
+        f"{a['proposed_max_value_error']:.1e}. Target {TARGETS['attitude_solves_per_s']:.0e}."
+    )
+    summary["attitude_batch"] = a
+    rows_s = res["scaling"]
+    fit = res.get("scaling_fit")
+    pdf.table(
+        Table(
+            "Scaling of the fast MPC step (random rigid sparse graphs, about 6 measured "
+            "bearings per agent)",
+            ["agents N", "horizon H", "N H", "median s per step", "peak memory MB", "note"],
+            [
+                [
+                    r["agents"],
+                    r["horizon"],
+                    r["agents"] * r["horizon"],
+                    r.get("median_s"),
+                    r.get("peak_memory_mb"),
+                    r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"]))),
+                ]
+                for r in rows_s
+            ],
+            caption=(
+                "Peak memory: the resident set of the benchmark process during the case "
+                "(Python, numpy, cvxpy and Clarabel included). Fitted exponent of time "
+                "against N H: "
+                + ("-" if fit is None else f"{fit['exponent']:.2f} ({fit['points']} cases)")
+                + f", target <= {TARGETS['scaling_exponent']}; target for N = 1000, H = 10: "
+                f"<= {TARGETS['n1000_h10_s']:g} s per step."
+            ),
+            csv="performance_scaling.csv",
+        )
+    )
+
+    def draw(sub: Any) -> None:
+        ax = sub.add_subplot(1, 1, 1)
+        marks = {5: "o", 10: "s", 20: "^"}
+        for h in sorted({r["horizon"] for r in rows_s}):
+            run_ = [r for r in rows_s if r["horizon"] == h and r.get("median_s")]
+            skip = [r for r in rows_s if r["horizon"] == h and r.get("skipped")]
+            mk = marks.get(h, "D")
+            if run_:
+                ax.loglog(
+                    [r["agents"] * h for r in run_],
+                    [r["median_s"] for r in run_],
+                    mk,
+                    label=f"H = {h}",
+                )
+            if skip:
+                ax.loglog(
+                    [r["agents"] * h for r in skip],
+                    [r["predicted_s"] for r in skip],
+                    mk,
+                    mfc="none",
+                    color="0.5",
+                    label=f"H = {h}, not run (predicted)",
+                )
+        if fit is not None:
+            x = np.array(
+                [
+                    min(r["agents"] * r["horizon"] for r in rows_s),
+                    max(r["agents"] * r["horizon"] for r in rows_s),
+                ],
+                dtype=float,
+            )
+            ax.loglog(
+                x,
+                np.exp(fit["log_intercept"]) * x ** fit["exponent"],
+                "k--",
+                lw=0.8,
+                label=f"fit: time ~ (N H)^{fit['exponent']:.2f}",
+            )
+        ax.axhline(TARGETS["n1000_h10_s"], color="r", lw=0.6, ls=":", label="1 s")
+        ax.set_xlabel("N H (agents x horizon)")
+        ax.set_ylabel("median wall time per MPC step (s)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+
+    pdf.figure(
+        draw,
+        "Time per fast ConvexMPC step against N H on log axes, with the least-squares power "
+        "law; hollow grey markers are cases predicted from the fit and not run (budget).",
+        height=3.6,
+    )
+    pdf.paragraph(
+        "Why the targets are missed where they are: each interior-point iteration factorises "
+        "the KKT system, whose fill is set by the coupling inside a stage (every pair of agents "
+        "for N <= 20, the measured neighbours beyond, and the lifted attitude blocks tied to "
+        "both positions of each edge) and along the horizon; on a 3-D neighbourhood graph the "
+        "separators grow like a power of N H, so the time grows faster than linearly. The "
+        "cvxpy route spends most of its time in the same solver on a larger formulation, which "
+        "bounds the speed-up; the rest is its per-step canonicalisation."
+    )
+    summary["scaling"] = [
+        {k: r.get(k) for k in ("agents", "horizon", "median_s", "peak_memory_mb", "skipped")}
+        for r in rows_s
+    ]
+    summary["scaling_fit"] = fit
+    return summary
+
+
+__all__ = [
+    "BenchConfig",
+    "bench_attitude_batch",
+    "bench_mpc_step",
+    "bench_scaling",
+    "fit_exponent",
+    "format_table",
+    "machine_info",
+    "run",
+    "scaling_case",
+    "section_performance",
+    "sparse_rigid_scenario",
+    "sparse_rigidity",
+    "top_eigenpair_4x4",
+    "write_json",
+]
