@@ -169,9 +169,9 @@ def test_bearing_only_position_law():
 
 # ------------------------------------------------------------------------------ construction
 def test_invalid_gains_and_mode_and_unreset_step():
-    with pytest.raises(ValueError, match="gains"):
+    with pytest.raises(ValueError, match="k_v must be a finite positive"):
         BearingGradient(k_v=0.0)
-    with pytest.raises(ValueError, match="gains"):
+    with pytest.raises(ValueError, match="k_omega must be a finite positive"):
         BearingGradient(k_omega=-1.0)
     with pytest.raises(ValueError, match="mode"):
         BearingGradient(mode="fast")  # type: ignore[arg-type]

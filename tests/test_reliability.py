@@ -16,8 +16,8 @@ failures from ``max_iter=1``. IPOPT: chosen steps are solved by the same NLP bui
 ``max_iter=1`` (a real ``Maximum_Iterations_Exceeded``), or IPOPT's return status is replaced;
 plus real failures from ``tol=1e-300``.
 
-Tests marked ``xfail(strict=True)`` show a defect in a module owned elsewhere; the reason says
-the fix (see also ``docs/reliability.md``, "Still unhandled").
+Defects these tests found are fixed; their tests stay as regression tests (``docs/reliability.md``,
+section 6).
 """
 
 from __future__ import annotations
@@ -434,26 +434,35 @@ def test_horizon_is_refused_where_it_means_nothing(name):
         make_controller(name, 3)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="make_controller checks isinstance(horizon, int) while ConvexMPC/IpoptMPC accept "
-    "numpy integers: use `int | np.integer` in trajopt/controllers/__init__.py",
-)
 def test_make_controller_accepts_numpy_integer_horizon():
     assert make_controller("mpc", np.int64(3)).horizon == 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="make_controller passes **options straight to the constructor, so an unknown option "
-    "is a TypeError: catch TypeError around the constructor call in "
-    "trajopt/controllers/__init__.py and raise ValueError(\"controller 'NAME': unknown option "
-    "'KEY'\") (compare with inspect.signature)",
-)
 def test_make_controller_unknown_option_is_a_value_error():
     with pytest.raises(ValueError, match=r"unknown option 'gain'"):
         make_controller("gradient", gain=3.0)
+
+
+@pytest.mark.parametrize("bad", ["a", float("inf"), float("nan"), True, -1.0, 0.0])
+@pytest.mark.parametrize("key", ["k_v", "k_omega"])
+def test_bearing_gradient_refuses_bad_gains(key, bad):
+    """Regression: k_v='a' was a TypeError and k_v=inf gave nonfinite_input at every step."""
+    with pytest.raises(ValueError, match=rf"BearingGradient: {key} must be a finite positive"):
+        BearingGradient(**{key: bad})
+
+
+def test_sweep_of_a_non_rigid_file_does_not_warn_per_run(tmp_path):
+    """Regression: a non-rigid scenario file added a NonRigidWarning to every run's count (it is
+    the rigid column, as for built-ins)."""
+    from trajopt import sweep
+
+    path = tmp_path / "paper.toml"
+    quiet(sc.paper).save(path)
+    spec = sweep.RunSpec(scenario=str(path), controller="gradient", seed=None, horizon=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", sc.NonRigidWarning)
+        s = sweep.build_scenario(spec)
+    assert not s.rigidity().rigid
 
 
 @pytest.mark.parametrize(
@@ -826,19 +835,7 @@ def test_convex_real_max_iterations_without_retries(monkeypatch, tiny):
     "backend",
     [
         "fast",
-        pytest.param(
-            "cvxpy",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason=(
-                    "backend='cvxpy': an exception raised inside Clarabel propagates through "
-                    "cvxpy as itself (not SolverError), ConvexMPC._solve does not catch it, and "
-                    "the simulator's generic zero input replaces the shifted-plan fallback. Fix in "
-                    "trajopt/controllers/convex.py: catch Exception (and pyo3's PanicException, as "
-                    "fast.ConicProblem.solve does) around prog.prob.solve and record 'solver_error'"
-                ),
-            ),
-        ),
+        "cvxpy",
     ],
 )
 def test_convex_exception_inside_clarabel_falls_back(monkeypatch, tiny, backend):
@@ -850,16 +847,11 @@ def test_convex_exception_inside_clarabel_falls_back(monkeypatch, tiny, backend)
     np.testing.assert_array_equal(tr.v[1], f.plans[0][0][1])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ConvexMPC._solve keeps only the LAST attempt: a usable optimal_inaccurate attempt "
-    "followed by failed retries ends in the fallback. Fix in trajopt/controllers/convex.py: keep "
-    "the solution (x, objective) of the first optimal_inaccurate attempt and, if no later attempt "
-    "is 'optimal', restore it and return 'optimal_inaccurate'. Seen for real with "
-    "solver_options={'max_iter': 1}: MaxIterations, AlmostSolved, MaxIterations, MaxIterations",
-)
-def test_convex_keeps_the_best_attempt(monkeypatch, tiny):
-    c = ConvexMPC(horizon=1)
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_convex_keeps_the_best_attempt(monkeypatch, tiny, backend):
+    """Regression: only the LAST attempt was kept, so a usable optimal_inaccurate attempt followed
+    by failed retries ended in the fallback (seen for real with max_iter=1)."""
+    c = ConvexMPC(horizon=1, backend=backend)
     ClarabelFaults(
         monkeypatch,
         c,
@@ -868,20 +860,21 @@ def test_convex_keeps_the_best_attempt(monkeypatch, tiny):
     )
     tr = simulate(tiny, c, steps=2)
     assert tr.status[1] == "optimal_inaccurate" and "fallback" not in tr.info[1]
+    info = tr.info[1]
+    assert info["used_attempt"] == 2 and info["attempts"] == 4
+    assert info["attempt_statuses"] == ["user_limit", "optimal_inaccurate"] + ["user_limit"] * 2
+    assert np.isfinite(info["objective"]) and np.abs(tr.v[1]).max() > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ConvexMPC._solve never clears stats['error'] of a failed attempt, so an 'optimal' "
-    "step after a retry still carries the failed attempt's error message: record per-attempt "
-    "statuses (e.g. info['attempt_statuses']) and pop 'error' when an attempt succeeds",
-)
-def test_convex_successful_retry_carries_no_stale_error(monkeypatch, tiny):
-    c = ConvexMPC(horizon=1)
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_convex_successful_retry_carries_no_stale_error(monkeypatch, tiny, backend):
+    """Regression: the failed attempt's error message stayed on an 'optimal' step."""
+    c = ConvexMPC(horizon=1, backend=backend)
     ClarabelFaults(monkeypatch, c, tiny, plan={1: ["raise", "Solved"]})
     tr = simulate(tiny, c, steps=2)
     assert tr.status[1] == "optimal"
     assert "error" not in tr.info[1]
+    assert tr.info[1]["attempt_statuses"] == ["solver_error", "optimal"]
 
 
 def test_solver_panic_is_recorded_but_ctrl_c_still_stops(tiny):
@@ -1010,34 +1003,26 @@ def test_ipopt_real_failures_from_an_impossible_tolerance(tiny):
     assert "Solved_To_Acceptable_Level" in set(tr.status)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="IpoptMPC.step does not catch an exception from the solver call (CasADi raises on an "
-    "evaluation error), so the simulator's generic zero input replaces the documented "
-    "shifted-plan fallback. Fix in trajopt/controllers/ipopt.py: wrap `sol = solver(**args)` in "
-    "try/except RuntimeError and record that start as failed (return_status 'exception: ...', "
-    "finite=False), so the existing no-usable-start branch applies",
-)
 def test_ipopt_solver_exception_falls_back_to_the_shifted_plan(monkeypatch, tiny):
     c = IpoptMPC(horizon=3)
     f = IpoptFaults(monkeypatch, c, tiny, {2: "raise"})
     tr = simulate(tiny, c, steps=3)
     assert tr.info[2].get("fallback") is True
     np.testing.assert_array_equal(tr.v[2], f.plans[1][0][1])
+    # every call of the step (the start and both retries) raised and is recorded as such
+    assert tr.info[2]["attempts"] == 3 and tr.info[2]["retries"] == 2
+    assert all(st.startswith("exception: ") for st in tr.info[2]["start_statuses"])
+    assert tr.status[2].startswith("exception: ") and tr.n_steps == 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="IpoptMPC has no retry with safer settings (issue 7, item 2): when every start fails "
-    "it falls back at once. Fix in trajopt/controllers/ipopt.py: before the fallback, retry once "
-    "cold (no multiplier warm start, mu_init default) from the shifted guess, then from the "
-    "held state with zero inputs; record info['attempts']",
-)
 def test_ipopt_retries_before_falling_back(monkeypatch, tiny):
     c = IpoptMPC(horizon=3)
     IpoptFaults(monkeypatch, c, tiny, {2: "Restoration_Failed"}, first_only=True)
     tr = simulate(tiny, c, steps=3)
     assert tr.status[2] == "optimal"
+    info = tr.info[2]
+    assert info["start_statuses"] == ["Restoration_Failed", "Solve_Succeeded"]
+    assert info["retries"] == 1 and info["fallback"] is False
 
 
 # ============================================================================================
@@ -1135,19 +1120,14 @@ def test_convex_separation_keeps_an_unmeasured_pair_apart():
     assert _pair_distances(tr.positions).min() >= 0.95 * c.safety * d0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ConvexMPC prices a separation violation at SEPARATION_PENALTY per unit LENGTH, so the "
-    "exact penalty stops being exact when the formation is small: scaled by 1e-4 (positions, "
-    "v_max, W1/1e8) the pair comes to 0.09 d0 < 0.3 d0 (measured). Fix in "
-    "trajopt/controllers/convex.py: make the slack relative, gq^T (p_i - p_j) >= d_safe "
-    "(1 - sigma), i.e. price SEPARATION_PENALTY / d_safe per unit length (verified: with the "
-    "price 1e2/k the pair stays at 0.3 d0 at every k in 1e-4..1e2)",
-)
-def test_convex_separation_holds_at_small_scale():
-    s = _collision_scenario(1e-4)
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+@pytest.mark.parametrize("k", [1e-4, 1e2])
+def test_convex_separation_holds_at_every_scale(k, backend):
+    """Regression: the separation slack was priced per unit LENGTH, so at scale 1e-4 the pair came
+    to 0.09 d0 < 0.3 d0; priced relative to d_safe it holds at every scale."""
+    s = _collision_scenario(k)
     d0 = _pair_distances(s.positions).min()
-    c = ConvexMPC(horizon=1)
+    c = ConvexMPC(horizon=1, backend=backend)
     tr = simulate(s, c, steps=20)
     assert _pair_distances(tr.positions).min() >= 0.95 * c.safety * d0
 

@@ -418,10 +418,11 @@ def build_scenario(spec: RunSpec):
     """The scenario of a spec (built-in by name and seed, or loaded from its file)."""
     from trajopt.scenario import NonRigidWarning, load, named
 
-    if spec.scenario_sha256 is not None or is_scenario_file(spec.scenario):
-        return load(spec.scenario)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NonRigidWarning)  # recorded as the "rigid" column
+        # recorded as the "rigid" column (the command line warns once, when the config is read)
+        warnings.simplefilter("ignore", NonRigidWarning)
+        if spec.scenario_sha256 is not None or is_scenario_file(spec.scenario):
+            return load(spec.scenario)
         return named(spec.scenario, 0 if spec.seed is None else spec.seed)
 
 

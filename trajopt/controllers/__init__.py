@@ -7,6 +7,8 @@ solver's own word), ``iterations``, ``solver_time`` (s, inside the solver) and `
 
 from __future__ import annotations
 
+import inspect
+import numbers
 from typing import Any
 
 from trajopt.controllers.gradient import BearingGradient
@@ -43,12 +45,17 @@ def __getattr__(name: str) -> Any:
 
 
 def make_controller(name: str, horizon: int | None = None, **options: Any):
-    """A controller by its command-line name; ``horizon`` applies to ``mpc`` and ``ipopt``."""
+    """A controller by its command-line name; ``horizon`` applies to ``mpc`` and ``ipopt``.
+
+    ``horizon`` may be any integer type (``int``, ``numpy.int64``, ...). An option the
+    controller does not take raises ``ValueError`` naming the controller and the option.
+    """
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
     if horizon is not None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        horizon = int(horizon)
         if name not in ("mpc", "ipopt"):
             raise ValueError(f"controller '{name}' takes no horizon")
         options["horizon"] = horizon
@@ -61,4 +68,11 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
     }[name]
     import trajopt.controllers as mod
 
-    return getattr(mod, cls)(**options)
+    ctor = getattr(mod, cls)
+    params = inspect.signature(ctor).parameters
+    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        for key in options:
+            if key not in params:
+                known = ", ".join(k for k in params if k != "self") or "none"
+                raise ValueError(f"controller '{name}': unknown option '{key}' (options: {known})")
+    return ctor(**options)

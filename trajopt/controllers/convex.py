@@ -46,6 +46,7 @@ same plans.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -83,7 +84,9 @@ RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
 CLARABEL_SETTINGS: dict[str, Any] = {"equilibrate_enable": False, "direct_solve_method": "qdldl"}
 #: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
 ALL_PAIRS_MAX_AGENTS = 20
-#: Price per unit of violated separation (exact penalty; far above any bearing-cost gradient).
+#: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
+#: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
+#: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).
 SEPARATION_PENALTY = 1e2
 #: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
 TRUST_ANGLE_CAP = np.pi / 2
@@ -341,14 +344,17 @@ class ConvexMPC:
         cons.append(cp.abs(cp.vec(p, order="C") - par["pbar"]) <= par["rho"])
         # collision avoidance, convex and conservative: gbar_q^T (p_i - p_j) <= |p_i - p_j|, so
         # gbar_q^T (p_i - p_j) >= d_safe keeps every pair q at least d_safe apart. Imposed with an
-        # exact penalty (slack sigma >= 0 at price SEPARATION_PENALTY), so the program stays
-        # feasible from any state; whenever the hard constraint can be met, sigma = 0.
+        # exact penalty (slack sigma >= 0 at price SEPARATION_PENALTY / d_safe per unit length,
+        # i.e. SEPARATION_PENALTY per unit of relative violation), so the program stays feasible
+        # from any state and the penalty stays exact at any formation scale; whenever the hard
+        # constraint can be met, sigma = 0.
         pairs = self._pairs(s)
         sep_cost = 0
         sigma = None
         if len(pairs):
             par["gq"] = _Stack(H * len(pairs), (3,))
             par["dsafe"] = cp.Parameter(nonneg=True)
+            par["sep_price"] = cp.Parameter(nonneg=True)
             sigma = cp.Variable(H * len(pairs), nonneg=True)
             sep = [
                 par["gq"][k * len(pairs) + q] @ (p[k, 3 * i : 3 * i + 3] - p[k, 3 * j : 3 * j + 3])
@@ -356,7 +362,7 @@ class ConvexMPC:
                 for q, (i, j) in enumerate(pairs)
             ]
             cons.append(cp.hstack(sep) >= par["dsafe"] - sigma)
-            sep_cost = SEPARATION_PENALTY * cp.sum(sigma)
+            sep_cost = par["sep_price"] * cp.sum(sigma)
         cons += [cp.abs(v) <= s.v_max] if np.isfinite(s.v_max) else []
         cons += [cp.abs(w) <= s.omega_max] if np.isfinite(s.omega_max) else []
         if self.fix_positions:
@@ -523,16 +529,29 @@ class ConvexMPC:
         if d.gq is not None:
             par["gq"].set(d.gq)
             par["dsafe"].value = d.dsafe
+            par["sep_price"].value = fast.separation_price(SEPARATION_PENALTY, d.dsafe)
         if d.LM is not None:
             par["LM"].value = d.LM
 
     # ------------------------------------------------------------------ solve
     def _solve(self) -> tuple[str, dict[str, Any]]:
+        """Solve, retrying with :data:`RETRY_SETTINGS` until an attempt ends ``"optimal"``.
+
+        Every attempt's status is recorded in ``attempt_statuses``. When no attempt is
+        ``"optimal"`` but one was ``"optimal_inaccurate"`` (usable: converged to about 1e-7), the
+        first such solution is restored and returned as ``"optimal_inaccurate"``, so a later
+        failed retry never discards it. Any exception inside the solver (cvxpy's SolverError, an
+        error raised inside Clarabel, a Rust panic) is recorded as ``"solver_error"`` with its
+        message in ``error``; ``error`` is kept only when the step ends without an optimal
+        attempt.
+        """
         prog = self._program
         assert prog is not None
         base = {**CLARABEL_SETTINGS, **self.solver_options}
         attempts = [base] + [{**base, **retry} for retry in RETRY_SETTINGS]
         status, stats = "solver_error", {}
+        statuses: list[str] = []
+        usable: tuple[int, Any, dict[str, Any]] | None = None
         for attempt, opts in enumerate(attempts):
             try:
                 if isinstance(prog, fast.FastProgram):
@@ -540,12 +559,20 @@ class ConvexMPC:
                 else:
                     # warm_start=False: cvxpy would otherwise reuse the cached Clarabel settings
                     # of the previous solve, so that a retry's looser tolerances leaked into
-                    # every later step
-                    prog.prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
+                    # every later step. cvxpy warns "Solution may be inaccurate" on
+                    # optimal_inaccurate: the status is recorded per step instead.
+                    with warnings.catch_warnings():
+                        warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                        prog.prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
                 status = str(prog.prob.status)
-            except (cp.error.SolverError, fast.SolverError) as exc:
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except BaseException as exc:  # noqa: BLE001 - includes pyo3's PanicException
+                if not isinstance(exc, Exception) and type(exc).__name__ != "PanicException":
+                    raise
                 status = "solver_error"
-                stats["error"] = str(exc)
+                stats["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            statuses.append(status)
             st = prog.prob.solver_stats
             stats.update(
                 {
@@ -556,6 +583,17 @@ class ConvexMPC:
             )
             if status == "optimal":
                 break
+            if status == "optimal_inaccurate" and usable is None:
+                usable = (attempt, _snapshot(prog), dict(stats))
+        if status != "optimal" and usable is not None and statuses[-1] != "optimal_inaccurate":
+            attempt, snap, kept = usable
+            _restore(prog, snap)
+            status = "optimal_inaccurate"
+            stats.update({k: kept[k] for k in ("iterations", "solver_time")})
+            stats["used_attempt"] = attempt + 1
+        if status in ("optimal", "optimal_inaccurate"):
+            stats.pop("error", None)
+        stats["attempt_statuses"] = statuses
         return status, stats
 
     def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
@@ -648,6 +686,25 @@ class ConvexMPC:
             for i, z in enumerate(row):
                 z.save_value(saved[k][i])
         return rounded
+
+
+def _snapshot(prog: _Program | fast.FastProgram) -> tuple:
+    """The solution state of the last solve of either backend (restored by :func:`_restore`)."""
+    pr = prog.prob
+    if isinstance(prog, fast.FastProgram):
+        return (pr.status, pr.value, pr.value_dual, pr.x, pr.solver_stats)
+    return (pr.status, pr.value, pr.solver_stats, [x.value for x in pr.variables()])
+
+
+def _restore(prog: _Program | fast.FastProgram, snap: tuple) -> None:
+    pr = prog.prob
+    if isinstance(prog, fast.FastProgram):
+        pr.status, pr.value, pr.value_dual, pr.x, pr.solver_stats = snap
+        return
+    status, value, stats, values = snap
+    for x, val in zip(pr.variables(), values, strict=True):
+        x.save_value(val)  # save_value: the solver's values may sit 1e-10 outside a cone
+    pr._status, pr._value, pr._solver_stats = status, value, stats  # cvxpy keeps them private
 
 
 class GreedyRelaxation(ConvexMPC):

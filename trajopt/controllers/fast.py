@@ -270,6 +270,13 @@ class SolverStats:
         self.solve_time = solve_time
 
 
+def separation_price(penalty: float, d_safe: float) -> float:
+    """Price per unit length of the separation slack: ``penalty`` per unit of violation relative
+    to ``d_safe`` (so the exact penalty stays exact at every formation scale); ``penalty`` itself
+    when ``d_safe = 0`` (``safety=0``: the constraint only keeps pairs from swapping sides)."""
+    return float(penalty) / d_safe if d_safe > 0 else float(penalty)
+
+
 class ConicProblem:
     """The assembled conic program and its persistent Clarabel solver.
 
@@ -542,7 +549,8 @@ class FastProgram:
         Pm.finalize()
         self._P = Pm
         q0 = np.zeros(nx)
-        q0[iS.ravel()] = separation_penalty
+        self._iS = iS
+        self._separation_penalty = float(separation_penalty)
         self._q0 = q0
         self._eye_y = np.eye(3 * m)
         # current data
@@ -614,6 +622,8 @@ class FastProgram:
         # ---- P, q, constant
         q = self._q0.copy()
         q[self._iX.ravel()] += d.lin.ravel()
+        if self.npairs:  # price per unit length: relative to d_safe (see convex.SEPARATION_PENALTY)
+            q[self._iS.ravel()] = separation_price(self._separation_penalty, d.dsafe)
         if aux:
             p_vals = [self._eye_y + d.LM @ d.LM.T] if lqr else []
             self.const = 0.0

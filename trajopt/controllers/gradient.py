@@ -20,6 +20,8 @@ Inputs are scaled down (keeping their direction) to meet the box bounds of the s
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any, Literal
 
 import numpy as np
@@ -80,8 +82,12 @@ class BearingGradient:
         k_omega: float = 2.0,
         mode: Literal["gradient", "bearing-only"] = "gradient",
     ) -> None:
-        if not (k_v > 0 and k_omega > 0):
-            raise ValueError(f"gains must be positive, got k_v={k_v}, k_omega={k_omega}")
+        for key, val in (("k_v", k_v), ("k_omega", k_omega)):
+            ok = isinstance(val, numbers.Real) and not isinstance(val, bool)
+            if not (ok and math.isfinite(val) and val > 0):
+                raise ValueError(
+                    f"BearingGradient: {key} must be a finite positive number, got {val!r}"
+                )
         if mode not in ("gradient", "bearing-only"):
             raise ValueError(f"mode must be 'gradient' or 'bearing-only', got {mode!r}")
         self.k_v = float(k_v)

@@ -441,8 +441,12 @@ class IpoptMPC:
     ``return_status``), ``iterations`` (of the chosen start), ``iterations_total``,
     ``solver_time`` (CasADi's ``t_wall_total`` of the IPOPT calls, summed over starts),
     ``objective`` (NaN on fallback), ``starts``, ``starts_succeeded``, ``start_objectives``,
-    ``start_statuses``, ``best_start``, ``fallback`` and ``warm_started``. The plan itself
-    (inputs and predicted states) is :attr:`plan`.
+    ``start_statuses``, ``best_start``, ``fallback``, ``warm_started``, ``attempts`` (IPOPT calls
+    this step) and ``retries``. When no start is usable, the step retries before it falls back:
+    cold (IPOPT's own barrier start, no multiplier warm start) from the shifted guess, then cold
+    from the held state with zero inputs; ``start_objectives``/``start_statuses`` list every call,
+    retries last. An exception inside a solver call is recorded as the status ``"exception: ..."``
+    of that call. The plan itself (inputs and predicted states) is :attr:`plan`.
     """
 
     name = "ipopt"
@@ -618,41 +622,78 @@ class IpoptMPC:
             guesses.append(self._guess(U, pos, rot)[0])
         mult = self._shifted_multipliers() if self.warm_start else None
 
-        results = []
-        for idx, w0 in enumerate(guesses):
+        def solve_from(w0: Array, kind: str, multipliers: Any = None) -> dict[str, Any]:
+            """One IPOPT solve; an exception inside the solver (CasADi raises on an evaluation
+            error) is recorded as a failed start, never propagated."""
             args: dict[str, Any] = {"x0": w0, "p": par, "lbx": lbx, "ubx": ubx}
             if prob.n_g:
                 args.update(lbg=lbg, ubg=ubg)
-            if idx == 0 and mult is not None:
-                solver = prob.solver("warm")
-                args.update(lam_x0=mult[0], lam_g0=mult[1])
-            else:
-                solver = prob.solver("cold")
+            if multipliers is not None:
+                args.update(lam_x0=multipliers[0], lam_g0=multipliers[1])
             t0 = time.perf_counter()
-            sol = solver(**args)
+            try:
+                solver = prob.solver(kind)
+                sol = solver(**args)
+                st = solver.stats()
+            except Exception as exc:  # noqa: BLE001 - recorded, the run goes on
+                return {
+                    "w": np.full(prob.n_w, np.nan),
+                    "objective": float("nan"),
+                    "lam_g": None,
+                    "lam_x": None,
+                    "return_status": f"exception: {type(exc).__name__}: "
+                    + " ".join(str(exc).split())[:200],
+                    "iterations": -1,
+                    "time": time.perf_counter() - t0,
+                    "finite": False,
+                }
             wall = time.perf_counter() - t0
-            st = solver.stats()
             w = np.asarray(sol["x"]).ravel()
             obj = float(sol["f"])
-            results.append(
-                {
-                    "w": w,
-                    "objective": obj,
-                    "lam_g": np.asarray(sol["lam_g"]).ravel(),
-                    "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                    "return_status": str(st.get("return_status", "unknown")),
-                    "iterations": int(st.get("iter_count", -1)),
-                    "time": float(st.get("t_wall_total", wall)),
-                    "finite": bool(np.all(np.isfinite(w)) and np.isfinite(obj)),
-                }
-            )
+            return {
+                "w": w,
+                "objective": obj,
+                "lam_g": np.asarray(sol["lam_g"]).ravel(),
+                "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                "return_status": str(st.get("return_status", "unknown")),
+                "iterations": int(st.get("iter_count", -1)),
+                "time": float(st.get("t_wall_total", wall)),
+                "finite": bool(np.all(np.isfinite(w)) and np.isfinite(obj)),
+            }
+
+        results = [
+            solve_from(
+                w0, "warm" if idx == 0 and mult is not None else "cold", mult if idx == 0 else None
+            )  # fmt: skip
+            for idx, w0 in enumerate(guesses)
+        ]
+        n_starts = len(results)
 
         def usable(r: dict[str, Any], statuses: tuple[str, ...]) -> bool:
             return r["finite"] and r["return_status"] in statuses
 
+        def pool_of(rs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+            ok = [r for r in rs if usable(r, ("Solve_Succeeded",))]
+            return ok or [r for r in rs if usable(r, ACCEPTABLE)]
+
+        pool = pool_of(results)
+        if not pool:
+            # retries with safer settings before the fallback (issue 7): a cold start (IPOPT's
+            # default barrier start, no multiplier warm start) from the shifted guess, then from
+            # the held state with zero inputs
+            retries = [w_warm] if mult is not None else []
+            w_zero = self._guess(np.zeros((H, 6 * n)), pos, rot)[0]
+            if not np.array_equal(w_zero, w_warm):
+                retries.append(w_zero)
+            for w0 in retries:
+                results.append(solve_from(w0, "cold"))
+                pool = pool_of(results)
+                if pool:
+                    break
         succeeded = [r for r in results if usable(r, ("Solve_Succeeded",))]
-        pool = succeeded or [r for r in results if usable(r, ACCEPTABLE)]
         info: dict[str, Any] = {
+            "attempts": len(results),
+            "retries": len(results) - n_starts,
             "starts": self.starts,
             "starts_succeeded": len(succeeded),
             "start_objectives": [r["objective"] for r in results],
