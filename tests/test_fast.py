@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from trajopt import formation
 from trajopt import scenario as S
 from trajopt.controllers.convex import (
     CLARABEL_SETTINGS,
@@ -367,19 +368,17 @@ def test_top_eigenpair_4x4_matches_eigh_and_lemma1():
 
 
 def test_sparse_rigidity_agrees_with_the_dense_test():
-    from trajopt import bench
     from trajopt.formation import rigidity_report
 
-    for sc in (S.paper(0), S.paper_rigid(0), bench.sparse_rigid_scenario(25, 1)[0]):
+    for sc in (S.paper(0), S.paper_rigid(0), S.sparse_rigid(25, 1)[0]):
         p, R = sc.target_configuration()
-        sparse = bench.sparse_rigidity(p, R, sc.edges)
+        sparse = formation.sparse_rigidity(p, R, sc.edges)
         assert sparse["rigid"] == rigidity_report(p, R, sc.edges).rigid, sc.name
 
 
 def test_sparse_rigid_scenario_measures_about_six_bearings():
-    from trajopt import bench
 
-    sc, graph = bench.sparse_rigid_scenario(60, 2)
+    sc, graph = S.sparse_rigid(60, 2)
     counts = np.bincount(sc.edges[:, 0], minlength=60)
     assert graph["rigid"] and counts.min() >= 5
     assert 5.5 <= graph["measured_per_agent"] == sc.m / 60 <= 7.0

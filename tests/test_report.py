@@ -31,7 +31,7 @@ PAPER_HEADINGS = (
     "Formation control",
     "Errata",
 )
-COMPARISON_HEADINGS = ("MPC horizon study", "Monte Carlo")
+COMPARISON_HEADINGS = ("MPC horizon study", "Monte Carlo", "Performance")
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -110,7 +110,7 @@ def check_report(out: Path, paths: list[Path], cfg: report.ReportConfig) -> None
     summary = json.loads((out / "report-summary.json").read_text())
     for doc in summary["documents"].values():
         for sec in doc["sections"]:
-            assert sec["status"] in ("ok", "not available"), sec
+            assert sec["status"] == "ok", sec
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +198,9 @@ def test_study_module_fills_its_section(tmp_path, monkeypatch):
                 "summary": {"best_H": 3},
             }
 
-    monkeypatch.setattr(report, "_studies_module", lambda: (FakeStudies, ""))
+    from trajopt import studies
+
+    monkeypatch.setattr(studies, "horizon_study", FakeStudies.horizon_study)
     doc = report.Document("T", tmp_path)
     doc.start_section("MPC horizon study")
     res = report.section_horizon_study(doc, report.ReportConfig.make(True), tmp_path)
@@ -208,9 +210,6 @@ def test_study_module_fills_its_section(tmp_path, monkeypatch):
     doc.save(tmp_path / "t.pdf", lambda fig: None, {"Title": "T"})
     _, text = pdf_text(tmp_path / "t.pdf")
     assert "horizon grid 1, 2, 3" in text and "Figure 1: cost against H" in text
-    # a monte_carlo that does not exist yet is a labelled placeholder, not an error
-    res = report.section_monte_carlo(doc, report.ReportConfig.make(True), tmp_path)
-    assert res["status"] == "not available" and "monte_carlo" in res["reason"]
 
 
 def test_long_table_continues_across_pages(tmp_path):

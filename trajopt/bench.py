@@ -15,12 +15,12 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   random cost matrices, agent-solves per second; and, for comparison, :func:`top_eigenpair_4x4`,
   a closed-form batched alternative to numpy's ``eigh`` proposed for that function.
 * ``scaling``: N in {7, 30, 100, 300, 1000} agents on random rigid sparse graphs
-  (:func:`sparse_rigid_scenario`, about 6 measured bearings per agent), H in {5, 10, 20}: median
-  wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory during the
-  case (Linux: ``VmHWM`` reset through ``/proc/self/clear_refs``), and the least-squares exponent
-  of time against N H on log axes. Cases are run by increasing N H; a case whose time, predicted
-  from the fit so far, exceeds the budget is recorded as skipped with its prediction, never
-  silently dropped.
+  (:func:`trajopt.scenario.sparse_rigid`, about 6 measured bearings per agent), H in {5, 10, 20}:
+  median wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory
+  during the case (Linux: ``VmHWM`` reset through ``/proc/self/clear_refs``), and the least-squares
+  exponent of time against N H on log axes. Cases are run by increasing N H; a case whose time,
+  predicted from the fit so far, exceeds the budget is recorded as skipped with its prediction,
+  never silently dropped.
 
 Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
 before and after) is stored with every result.
@@ -43,6 +43,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.scenario import sparse_rigid
+
 Array = NDArray[np.float64]
 
 #: Targets of issue 6 (measured here, never asserted in a test).
@@ -54,8 +56,6 @@ TARGETS = {
     "scaling_exponent": 1.15,
     "n1000_h10_s": 1.0,
 }
-#: Measured bearings per agent aimed at by :func:`sparse_rigid_scenario` (issue 6: "about 6").
-DEGREE = 5
 
 
 def machine_info() -> dict[str, Any]:
@@ -112,95 +112,6 @@ def peak_memory_mb() -> float | None:
 
 
 # ------------------------------------------------------------------------------ scenarios
-def sparse_rigidity(
-    positions: Array, rotations: Array, edges: NDArray[np.int_], chunk: int = 256
-) -> dict[str, Any]:
-    """Infinitesimal bearing rigidity of a large sparse framework without a dense SVD.
-
-    The rigidity matrix ``B`` (eq. (5)) comes from :func:`trajopt.formation.rigidity_matrix`,
-    built for ``chunk`` edges at a time and stored sparse; the smallest eigenvalues of ``B^T B``
-    are found by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``). Rigid iff exactly the 7
-    trivial motions have ``sigma^2 < 1e-10 sigma_max^2`` (stricter than the dense test's
-    ``sigma < 1e-9 sigma_max``, which shift-invert cannot resolve).
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import eigsh
-
-    from trajopt.formation import rigidity_matrix
-
-    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
-    blocks = [
-        sp.csr_matrix(rigidity_matrix(positions, rotations, edges[k : k + chunk]))
-        for k in range(0, len(edges), chunk)
-    ]
-    B = sp.vstack(blocks).tocsc()
-    BtB = (B.T @ B).tocsc()
-    top = float(eigsh(BtB, k=1, which="LA", return_eigenvectors=False)[0])
-    k = min(10, BtB.shape[0] - 2)
-    low = np.sort(eigsh(BtB, k=k, sigma=-1e-6 * top, which="LM", return_eigenvectors=False))
-    tol = 1e-10 * top
-    nullity = int(np.sum(low < tol))
-    return {
-        "rigid": nullity == 7,
-        "nullity": nullity,
-        "smallest_nonzero_singular_value": float(np.sqrt(max(low[nullity], 0.0)))
-        if nullity < k
-        else None,
-        "largest_singular_value": math.sqrt(top),
-    }
-
-
-def sparse_rigid_scenario(n: int, seed: int = 0, degree: int = DEGREE, check: bool = True):
-    """A random rigid target on a sparse symmetric graph, for any team size.
-
-    Desired positions uniform in a cube of side ``3 (n / 7)^(1/3)`` (the density of
-    :func:`trajopt.scenario.random_rigid` at 7 agents, kept as n grows), Haar-random desired
-    attitudes; every agent measures its ``degree`` nearest neighbours and is measured back (about
-    ``1.2 degree`` measured bearings per agent: 6.1-6.3 for ``degree = 5``); initial positions and
-    attitudes uniform and Haar-random like :func:`~trajopt.scenario.random_rigid`. If the graph is
-    not rigid (:func:`sparse_rigidity`), the degree is raised by one until it is.
-
-    :func:`trajopt.scenario.random_rigid` adds random edges one at a time with a dense rigidity
-    test each time, which took 10 minutes at n = 300 on this machine; this builder needs one
-    sparse test.
-    """
-    from scipy.spatial import cKDTree
-
-    from trajopt.formation import bearings
-    from trajopt.lie import random_rotation
-    from trajopt.scenario import Scenario
-
-    rng = np.random.default_rng(seed)
-    side = 3.0 * (n / 7.0) ** (1.0 / 3.0)
-    dp = side * rng.random((n, 3))
-    dr = random_rotation(rng, n)
-    pos = side * rng.random((n, 3))
-    rot = random_rotation(rng, n)
-    tree = cKDTree(dp)
-    rig: dict[str, Any] = {"rigid": None}
-    k = min(degree, n - 1)
-    while True:
-        _, idx = tree.query(dp, k=k + 1)
-        pairs = {(min(i, int(j)), max(i, int(j))) for i in range(n) for j in idx[i, 1:]}
-        edges = np.array([e for i, j in sorted(pairs) for e in ((i, j), (j, i))], dtype=int)
-        if check:
-            rig = sparse_rigidity(dp, dr, edges)
-        if not check or rig["rigid"] or k >= n - 1:
-            break
-        k += 1
-    sc = Scenario(
-        edges=edges,
-        desired_bearings=bearings(dp, dr, edges),
-        positions=pos,
-        rotations=rot,
-        desired_positions=dp,
-        desired_rotations=dr,
-        seed=seed,
-        name=f"sparse-rigid-{n}",
-    )
-    return sc, {"degree": k, "measured_per_agent": len(edges) / n, **rig}
-
-
 # ------------------------------------------------------------------------------ timing helpers
 def _median(xs: list[float]) -> float | None:
     return float(np.median(xs)) if xs else None
@@ -503,7 +414,7 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
     from trajopt.controllers.convex import ConvexMPC
     from trajopt.simulate import simulate
 
-    sc, graph = sparse_rigid_scenario(n, seed)
+    sc, graph = sparse_rigid(n, seed)
     c = ConvexMPC(horizon=horizon)
     base = _vm("VmRSS")
     reset = reset_peak_memory()
@@ -781,23 +692,9 @@ def format_table(res: dict[str, Any]) -> str:
 
 def write_json(res: dict[str, Any], path: str | Path) -> Path:
     """Write the result atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(res), indent=1))
-    tmp.replace(path)
-    return path
+    from trajopt.jsonio import write_json as _write
 
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+    return _write(path, res, indent=1, nonfinite="none")
 
 
 # ------------------------------------------------------------------------------ report section
@@ -986,8 +883,6 @@ __all__ = [
     "run",
     "scaling_case",
     "section_performance",
-    "sparse_rigid_scenario",
-    "sparse_rigidity",
     "top_eigenpair_4x4",
     "write_json",
 ]

@@ -328,7 +328,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     summary = _summary(traj, scenario, getattr(controller, "horizon", None))
     _print_summary(summary, steps)
     if args.out is not None:
-        from trajopt.sweep import atomic_write_text
+        from trajopt.jsonio import atomic_write_text
 
         traj.save(args.out / "trajectory.npz")
         atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=1))

@@ -23,7 +23,9 @@ coordinated rotations, so a framework is infinitesimally bearing rigid iff the r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -316,3 +318,39 @@ def is_infinitesimally_rigid(
 ) -> bool:
     """Whether the rigidity matrix has rank ``6n - 7`` (tolerance relative to ``sigma_max``)."""
     return rigidity_report(positions, rotations, edges, rtol).rigid
+
+
+def sparse_rigidity(
+    positions: Array, rotations: Array, edges: NDArray[np.int_], chunk: int = 256
+) -> dict[str, Any]:
+    """Infinitesimal bearing rigidity of a large sparse framework without a dense SVD.
+
+    The rigidity matrix ``B`` (eq. (5)) comes from :func:`trajopt.formation.rigidity_matrix`,
+    built for ``chunk`` edges at a time and stored sparse; the smallest eigenvalues of ``B^T B``
+    are found by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``). Rigid iff exactly the 7
+    trivial motions have ``sigma^2 < 1e-10 sigma_max^2`` (stricter than the dense test's
+    ``sigma < 1e-9 sigma_max``, which shift-invert cannot resolve).
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    blocks = [
+        sp.csr_matrix(rigidity_matrix(positions, rotations, edges[k : k + chunk]))
+        for k in range(0, len(edges), chunk)
+    ]
+    B = sp.vstack(blocks).tocsc()
+    BtB = (B.T @ B).tocsc()
+    top = float(eigsh(BtB, k=1, which="LA", return_eigenvectors=False)[0])
+    k = min(10, BtB.shape[0] - 2)
+    low = np.sort(eigsh(BtB, k=k, sigma=-1e-6 * top, which="LM", return_eigenvectors=False))
+    tol = 1e-10 * top
+    nullity = int(np.sum(low < tol))
+    return {
+        "rigid": nullity == 7,
+        "nullity": nullity,
+        "smallest_nonzero_singular_value": float(np.sqrt(max(low[nullity], 0.0)))
+        if nullity < k
+        else None,
+        "largest_singular_value": math.sqrt(top),
+    }

@@ -14,9 +14,9 @@ the list of its PDF. A section that raises gets a page saying so with the traceb
 sections still run, and :func:`build` raises :class:`ReportError` after writing everything: a
 broken section is never silent.
 
-The studies (``comparison.pdf``) come from ``trajopt.studies`` when that module exists:
-``horizon_study(cfg)`` and ``monte_carlo(cfg)`` each return a mapping (or an object with these
-attributes), every key optional:
+The studies of ``comparison.pdf`` come from :mod:`trajopt.studies`: ``horizon_study(cfg)`` and
+``monte_carlo(cfg)`` each return a mapping (or an object with these attributes), every key
+optional:
 
 * ``"text"``: a string or a list of paragraphs (say here which grids, budgets and team sizes were
   chosen);
@@ -27,7 +27,7 @@ attributes), every key optional:
   as vector graphics on the page), or a pair ``(figure_or_callable, caption)``;
 * ``"summary"``: JSON-serialisable numbers copied into ``report-summary.json``.
 
-Until ``trajopt.studies`` exists those sections print a clearly labelled "not yet available" page.
+The performance page is :func:`trajopt.bench.section_performance`.
 """
 
 from __future__ import annotations
@@ -36,9 +36,7 @@ import csv
 import datetime
 import importlib
 import importlib.metadata
-import importlib.util
 import io
-import json
 import math
 import os
 import platform
@@ -57,6 +55,7 @@ from matplotlib.figure import Figure, SubFigure
 from numpy.typing import NDArray
 
 import trajopt
+from trajopt.jsonio import write_json
 
 Array = NDArray[np.float64]
 
@@ -1568,13 +1567,6 @@ def section_errata(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
 
 
 # ------------------------------------------------------------------------- comparison sections
-def _studies_module() -> tuple[Any, str]:
-    """``trajopt.studies`` if it exists, else ``(None, reason)``."""
-    if importlib.util.find_spec("trajopt.studies") is None:
-        return None, "the module trajopt.studies does not exist yet"
-    return importlib.import_module("trajopt.studies"), ""
-
-
 def _get(result: Any, key: str, default: Any = None) -> Any:
     if isinstance(result, Mapping):
         return result.get(key, default)
@@ -1611,49 +1603,25 @@ def render_study(pdf: Document, result: Any, name: str) -> dict:
     return dict(summary)
 
 
-def _study_section(pdf: Document, cfg: ReportConfig, func: str, name: str, plan: str) -> dict:
-    studies, reason = _studies_module()
-    if studies is None or not hasattr(studies, func):
-        reason = reason or f"trajopt.studies has no function {func}()"
-        pdf.heading("NOT YET AVAILABLE")
-        pdf.paragraph(
-            [
-                f"This section is a placeholder: {reason}. It fills in by itself once "
-                f"trajopt.studies.{func}(cfg) exists (see trajopt.report for the form of its "
-                "result); nothing below is a result.",
-                f"Planned content: {plan}",
-            ]
-        )
-        return {"status": "not available", "reason": reason}
-    result = getattr(studies, func)(cfg)
-    return {"status": "ok", **render_study(pdf, result, name)}
-
-
 def section_horizon_study(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
-    """The MPC horizon study of ``trajopt.studies.horizon_study(cfg)``."""
-    return _study_section(
-        pdf,
-        cfg,
-        "horizon_study",
-        "horizon study",
-        "H in {1, 2, 3, 5, 10, 20} for ConvexMPC and IpoptMPC on paper_rigid() and random rigid "
-        "scenarios: closed-loop cost and energy, steps to 1e-6, median and worst solve time per "
-        "step, relaxation tightness; plots and a table.",
-    )
+    """The MPC horizon study: :func:`trajopt.studies.horizon_study`."""
+    from trajopt import studies
+
+    return {"status": "ok", **render_study(pdf, studies.horizon_study(cfg), "horizon study")}
 
 
 def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
-    """The convex-vs-IPOPT Monte Carlo of ``trajopt.studies.monte_carlo(cfg)``."""
-    return _study_section(
-        pdf,
-        cfg,
-        "monte_carlo",
-        "Monte Carlo",
-        "at least 100 random initial conditions (attitude errors near pi, nearly collinear "
-        "positions) for ConvexMPC, IpoptMPC (single and multi-start), the greedy law and "
-        "BearingGradient: success rate, final error, energy, time; where IPOPT stalls and "
-        "whether the paper's claim of guaranteed globally optimal convergence holds.",
-    )
+    """The convex-vs-IPOPT Monte Carlo: :func:`trajopt.studies.monte_carlo`."""
+    from trajopt import studies
+
+    return {"status": "ok", **render_study(pdf, studies.monte_carlo(cfg), "Monte Carlo")}
+
+
+def section_performance(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
+    """The performance page: :func:`trajopt.bench.section_performance`."""
+    from trajopt import bench
+
+    return bench.section_performance(pdf, cfg, out_dir)
 
 
 #: Sections of paper-reproduction.pdf, in the paper's order.
@@ -1668,6 +1636,7 @@ PAPER_SECTIONS: list[Section] = [
 COMPARISON_SECTIONS: list[Section] = [
     Section("MPC horizon study", section_horizon_study),
     Section("Monte Carlo: convex MPC against IPOPT", section_monte_carlo),
+    Section("Performance", section_performance),
 ]
 #: The PDFs :func:`build` writes: file name, title, sections.
 DOCUMENTS: list[tuple[str, str, list[Section]]] = [
@@ -1843,22 +1812,6 @@ def _run_sections(
     return results
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float) and not math.isfinite(x):
-        return str(x)
-    if isinstance(x, str | int | float | bool) or x is None:
-        return x
-    return str(x)
-
-
 def build(
     out_dir: str | Path, quick: bool, progress: bool = True, config: ReportConfig | None = None
 ) -> list[Path]:
@@ -1922,9 +1875,7 @@ def build(
                 "sections": results,
             }
     summary_path = out / "report-summary.json"
-    tmp = summary_path.with_name(summary_path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(summary), indent=2))
-    tmp.replace(summary_path)
+    write_json(summary_path, summary, indent=2)
     if failed:
         raise ReportError(
             "report sections failed: " + "; ".join(failed) + f" (see the pages in {out})"
@@ -1947,6 +1898,3 @@ __all__ = [
     "run_controllers",
     "write_csv",
 ]
-COMPARISON_SECTIONS.append(
-    Section("Performance", importlib.import_module("trajopt.bench").section_performance)
-)

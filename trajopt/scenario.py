@@ -635,3 +635,56 @@ def named(name: str, seed: int = 0) -> Scenario:
     raise ScenarioError(
         f"unknown scenario '{name}' (choose paper, paper-rigid, random-rigid-N or a .toml file)"
     )
+
+
+def sparse_rigid(
+    n: int, seed: int = 0, degree: int = 5, check: bool = True
+) -> tuple[Scenario, dict[str, Any]]:
+    """A random rigid target on a sparse symmetric graph, for any team size.
+
+    Desired positions uniform in a cube of side ``3 (n / 7)^(1/3)`` (the density of
+    :func:`random_rigid` at 7 agents, kept as n grows), Haar-random desired
+    attitudes; every agent measures its ``degree`` nearest neighbours and is measured back (about
+    ``1.2 degree`` measured bearings per agent: 6.1-6.3 for ``degree = 5``); initial positions and
+    attitudes uniform and Haar-random like :func:`random_rigid`. If the graph is
+    not rigid (:func:`sparse_rigidity`), the degree is raised by one until it is.
+
+    :func:`random_rigid` adds random edges one at a time with a dense rigidity test each time,
+    which took 10 minutes at n = 300 on this machine; this builder needs one sparse test
+    (:func:`trajopt.formation.sparse_rigidity`) and builds the Scenario directly, without the
+    dense rigidity warning of :func:`from_configuration`. Returns the scenario and the graph's
+    ``degree``, ``measured_per_agent`` and the rigidity result. Used by the scaling benchmark.
+    """
+    from scipy.spatial import cKDTree
+
+    from trajopt.formation import sparse_rigidity
+
+    rng = np.random.default_rng(seed)
+    side = 3.0 * (n / 7.0) ** (1.0 / 3.0)
+    dp = side * rng.random((n, 3))
+    dr = random_rotation(rng, n)
+    pos = side * rng.random((n, 3))
+    rot = random_rotation(rng, n)
+    tree = cKDTree(dp)
+    rig: dict[str, Any] = {"rigid": None}
+    k = min(degree, n - 1)
+    while True:
+        _, idx = tree.query(dp, k=k + 1)
+        pairs = {(min(i, int(j)), max(i, int(j))) for i in range(n) for j in idx[i, 1:]}
+        edges = np.array([e for i, j in sorted(pairs) for e in ((i, j), (j, i))], dtype=int)
+        if check:
+            rig = sparse_rigidity(dp, dr, edges)
+        if not check or rig["rigid"] or k >= n - 1:
+            break
+        k += 1
+    sc = Scenario(
+        edges=edges,
+        desired_bearings=bearings(dp, dr, edges),
+        positions=pos,
+        rotations=rot,
+        desired_positions=dp,
+        desired_rotations=dr,
+        seed=seed,
+        name=f"sparse-rigid-{n}",
+    )
+    return sc, {"degree": k, "measured_per_agent": len(edges) / n, **rig}

@@ -19,7 +19,6 @@ non-finite inputs gets zero input for that step and the step is marked.
 from __future__ import annotations
 
 import json
-import math
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.formation import bearing_error, relative_directions
+from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3
 from trajopt.scenario import Scenario
 
@@ -79,20 +79,6 @@ def input_energy(v: Array, omega: Array, W1: Array, W2: Array) -> Array:
         np.einsum("...ni,ij,...nj->...", v, W1, v)
         + np.einsum("...ni,ij,...nj->...", omega, W2, omega)
     )
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float) and not math.isfinite(x):
-        return str(x)
-    return x
 
 
 @dataclass
@@ -169,8 +155,8 @@ class Trajectory:
             "controller": self.controller,
             "step": self.step,
             "stop_reason": self.stop_reason,
-            "info": _jsonable(self.info),
-            "meta": _jsonable(self.meta),
+            "info": jsonable(self.info),
+            "meta": jsonable(self.meta),
         }
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez_compressed(

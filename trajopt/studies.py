@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3, random_rotation, rotation_angle
 from trajopt.scenario import Scenario, named
 
@@ -310,14 +311,6 @@ def _finite(values: Iterable[Any]) -> list[float]:
     return out
 
 
-def _num(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def run_metrics(traj, scenario: Scenario) -> dict[str, Any]:
     """Study metrics of one trajectory, beyond :func:`trajopt.sweep.summarize`.
 
@@ -362,7 +355,7 @@ def run_metrics(traj, scenario: Scenario) -> dict[str, Any]:
     iters = _finite(i.get("iterations") for i in infos)
     if iters:
         out["median_iterations"] = statistics.median(iters)
-    return {key: _num(v) for key, v in out.items()}
+    return {key: jsonable(v, "none") for key, v in out.items()}
 
 
 #: Outcomes of :func:`outcome`, in table order.
@@ -429,7 +422,7 @@ def compute_run(run: StudyRun) -> dict[str, Any]:
             result |= sweep.summarize(traj, scenario)
             result = {k: v for k, v in result.items() if not k.startswith("mean_")}
             result |= run_metrics(traj, scenario)
-            result["error_series"] = [_num(float(e)) for e in traj.bearing_error]
+            result["error_series"] = [jsonable(float(e), "none") for e in traj.bearing_error]
             result["status"] = "ok"
         except Exception as exc:  # recorded, never raised: one bad run must not stop a study
             msg = " ".join(str(exc).split())
@@ -438,7 +431,7 @@ def compute_run(run: StudyRun) -> dict[str, Any]:
     result["warnings"] = sum(messages.values())
     result["wall_s"] = time.perf_counter() - t0
     result["cpu_s"] = time.process_time() - c0
-    return {k: _num(v) for k, v in result.items()}
+    return {k: jsonable(v, "none") for k, v in result.items()}
 
 
 # ------------------------------------------------------------------------------ running a study
@@ -495,7 +488,7 @@ def write_runs_csv(path: Path, records: Sequence[Mapping[str, Any]]) -> Path:
     import csv
     import io
 
-    from trajopt.sweep import atomic_write_text
+    from trajopt.jsonio import atomic_write_text
 
     cols: dict[str, None] = {"id": None}
     for r in records:

@@ -64,7 +64,6 @@ import os
 import re
 import signal
 import statistics
-import tempfile
 import threading
 import time
 import tomllib
@@ -78,11 +77,11 @@ from typing import Any
 import numpy as np
 
 from trajopt.controllers import CONTROLLERS
+from trajopt.jsonio import TMP_SUFFIX, atomic_write_text, jsonable
 
 #: Controllers that take a horizon.
 HORIZON_CONTROLLERS = ("mpc", "ipopt")
 #: Suffix of temp files; any file with it in ``runs/`` is stale once no sweep is running.
-TMP_SUFFIX = ".tmp"
 #: Result columns in the order of ``results.csv``; numeric ``info`` means follow as ``mean_KEY``.
 COLUMNS = (
     "id",
@@ -426,15 +425,6 @@ def build_scenario(spec: RunSpec):
         return named(spec.scenario, 0 if spec.seed is None else spec.seed)
 
 
-def _num(x: Any) -> Any:
-    """Plain Python number; non-finite floats as strings (strict JSON, as Trajectory.save)."""
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return str(x)
-    return x
-
-
 def summarize(traj, scenario, wall_s: float | None = None) -> dict[str, Any]:
     """Flat, JSON-ready summary of a run (the result columns of :data:`COLUMNS` it determines).
 
@@ -474,7 +464,7 @@ def summarize(traj, scenario, wall_s: float | None = None) -> dict[str, Any]:
         out[f"mean_{key}"] = float(np.mean(sums[key]))
     if wall_s is not None:
         out["wall_s"] = wall_s
-    return {k: _num(v) for k, v in out.items()}
+    return {k: jsonable(v) for k, v in out.items()}
 
 
 def _run(spec: RunSpec):
@@ -519,38 +509,6 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- files
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically: temp file in the same directory, fsync, rename.
-
-    On any exception (including KeyboardInterrupt) the temp file is removed; a reader sees the old
-    file or the new one, never a partial one.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            os.fchmod(f.fileno(), 0o644)
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
 def remove_stale_temp_files(out_dir: str | Path) -> int:
     """Delete temp files left in ``runs/`` and ``trajectories/`` by a killed process."""
     count = 0
@@ -761,6 +719,84 @@ def _exclusive(out: Path) -> Iterator[None]:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+def _drive(
+    iterate: Callable[[], Iterator[dict[str, Any]]],
+    collect: Callable[[], Any],
+    *,
+    out: Path,
+    label: str,
+    desc: str,
+    total: int,
+    initial: int,
+    finished: Callable[[], int],
+    progress: bool | None,
+    local: bool,
+    hint: str,
+) -> tuple[list[str], Any]:
+    """Consume the result records of ``iterate()`` under a progress bar and the signal guard,
+    then ``collect()``; return ``(ids computed now, what collect returned)``.
+
+    The one place where a run of many results is stopped safely: SIGINT/SIGTERM raise
+    :class:`SweepInterrupted`, a failed backend or a missing result :class:`SweepError`, each
+    after the backend is closed (joblib kills its workers) and, for local workers, the temp files
+    are removed; the message counts the finished results and ends with ``hint``.
+    """
+    from tqdm.auto import tqdm
+
+    computed: list[str] = []
+    with _SignalGuard() as guard:
+        try:
+            bar = tqdm(
+                total=total,
+                initial=initial,
+                desc=desc,
+                unit="run",
+                disable=None if progress is None else not progress,
+            )
+            with bar:
+                it = iterate()
+                # closing: on any exception the backend stops before the temp files are swept
+                with contextlib.closing(it), warnings.catch_warnings():  # type: ignore[type-var]
+                    # loky replaces a worker whose memory grew by 300 MB since its first task
+                    # (long-horizon programs) and warns; it checks between tasks, none is lost
+                    warnings.filterwarnings("ignore", message="A worker stopped while some jobs")
+                    for record in it:
+                        computed.append(record["id"])
+                        bar.update(1)
+            collected = collect()
+        except KeyboardInterrupt:
+            guard.stopping()
+            if local:
+                remove_stale_temp_files(out)  # the workers are dead by now
+            name = signal.Signals(guard.signum).name
+            n_done = finished()
+            raise SweepInterrupted(
+                f"{label} interrupted by {name}: {n_done} of {total} runs finished "
+                f"(in {out / 'runs'}); {hint}",
+                n_done,
+                total,
+                int(guard.signum),
+            ) from None
+        except SweepError as exc:
+            if local:
+                remove_stale_temp_files(out)
+            raise SweepError(f"{exc}; {finished()} of {total} runs finished, {hint}") from None
+        except Exception as exc:
+            if local:
+                remove_stale_temp_files(out)
+            msg = " ".join(str(exc).split())
+            if type(exc).__name__ in ("TerminatedWorkerError", "BrokenProcessPool"):
+                codes = re.search(r"exit codes of the workers are (\{[^}]*\})", msg)
+                msg = "a worker process was terminated" + (
+                    f" (exit codes {codes.group(1)})" if codes else ""
+                )
+            raise SweepError(
+                f"{label} stopped ({type(exc).__name__}: {msg}); {finished()} of {total} runs "
+                f"finished (in {out / 'runs'}); {hint}"
+            ) from exc
+    return computed, collected
+
+
 def _run_sweep(
     config: SweepConfig,
     out: Path,
@@ -769,7 +805,6 @@ def _run_sweep(
     progress: bool | None,
     retry_failed: bool,
 ) -> SweepResult:
-    from tqdm.auto import tqdm
 
     remove_stale_temp_files(out)
     specs = config.specs()
@@ -799,74 +834,40 @@ def _run_sweep(
     todo = [s for s in specs if not done(s)]
     todo_ids = {s.id for s in todo}
     skipped = [s.id for s in specs if s.id not in todo_ids]
-    computed: list[str] = []
     local = scheduler is None
 
     def finished() -> int:
         return sum(read_result(out, s) is not None for s in specs)
 
-    with _SignalGuard() as guard:
-        try:
-            bar = tqdm(
-                total=len(specs),
-                initial=len(skipped),
-                desc=f"sweep {config.name}",
-                unit="run",
-                disable=None if progress is None else not progress,
-            )
-            with bar:
-                if not todo:
-                    it: Iterator[dict[str, Any]] = (r for r in ())
-                elif scheduler is not None:
-                    it = _iter_dask(todo, out, config.save_trajectories, scheduler)
-                elif jobs == 1:
-                    it = (execute(s, out, config.save_trajectories) for s in todo)
-                else:
-                    it = _iter_joblib(todo, out, config.save_trajectories, jobs)
-                # closing: on any exception the backend stops (joblib kills its workers) before
-                # the temp files are swept below
-                with contextlib.closing(it):  # type: ignore[type-var]
-                    for record in it:
-                        computed.append(record["id"])
-                        bar.update(1)
-            results = [read_result(out, s) for s in specs]
-            missing = [s.id for s, r in zip(specs, results, strict=True) if r is None]
-            if missing:
-                raise SweepError(f"result file missing after the run: {missing[0]}")
-            csv_path = write_results_csv(out / "results.csv", results)  # type: ignore[arg-type]
-        except KeyboardInterrupt:
-            guard.stopping()
-            if local:
-                remove_stale_temp_files(out)  # the workers are dead by now
-            n_done = finished()
-            name = signal.Signals(guard.signum).name
-            raise SweepInterrupted(
-                f"sweep '{config.name}' interrupted by {name}: {n_done} of {len(specs)} runs "
-                f"finished (in {out / 'runs'}); run the same command again to resume",
-                n_done,
-                len(specs),
-                int(guard.signum),
-            ) from None
-        except SweepError as exc:
-            if local:
-                remove_stale_temp_files(out)
-            raise SweepError(
-                f"{exc}; {finished()} of {len(specs)} runs finished, rerun to resume"
-            ) from None
-        except Exception as exc:
-            if local:
-                remove_stale_temp_files(out)
-            msg = " ".join(str(exc).split())
-            if type(exc).__name__ in ("TerminatedWorkerError", "BrokenProcessPool"):
-                codes = re.search(r"exit codes of the workers are (\{[^}]*\})", msg)
-                msg = "a worker process was terminated" + (
-                    f" (exit codes {codes.group(1)})" if codes else ""
-                )
-            raise SweepError(
-                f"sweep '{config.name}' stopped ({type(exc).__name__}: {msg}); "
-                f"{finished()} of {len(specs)} runs finished (in {out / 'runs'}); "
-                "run the same command again to resume"
-            ) from exc
+    def iterate() -> Iterator[dict[str, Any]]:
+        if not todo:
+            return (r for r in ())
+        if scheduler is not None:
+            return _iter_dask(todo, out, config.save_trajectories, scheduler)
+        if jobs == 1:
+            return (execute(s, out, config.save_trajectories) for s in todo)
+        return _iter_joblib(todo, out, config.save_trajectories, jobs)
+
+    def collect() -> tuple[list[dict[str, Any]], Path]:
+        results = [read_result(out, s) for s in specs]
+        missing = [s.id for s, r in zip(specs, results, strict=True) if r is None]
+        if missing:
+            raise SweepError(f"result file missing after the run: {missing[0]}")
+        return results, write_results_csv(out / "results.csv", results)  # type: ignore[arg-type]
+
+    computed, (results, csv_path) = _drive(
+        iterate,
+        collect,
+        out=out,
+        label=f"sweep '{config.name}'",
+        desc=f"sweep {config.name}",
+        total=len(specs),
+        initial=len(skipped),
+        finished=finished,
+        progress=progress,
+        local=local,
+        hint="run the same command again to resume",
+    )
     failed = [r["id"] for r in results if r["status"] != "ok"]  # type: ignore[index]
     return SweepResult(out, csv_path, results, computed, skipped, failed)  # type: ignore[arg-type]
 
@@ -907,7 +908,6 @@ def run_tasks(
 
     Returns ``(results in task order, ids computed now, ids already done)``.
     """
-    from tqdm.auto import tqdm
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
         raise ValueError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
@@ -917,64 +917,45 @@ def run_tasks(
         raise ValueError(f"run_tasks: task id {dup[0]!r} appears {ids[dup[0]]} times")
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    with _exclusive(out), _SignalGuard() as guard:
+    with _exclusive(out):
         remove_stale_temp_files(out)
         todo = [t for t in tasks if read_result(out, t) is None]
         todo_ids = {t.id for t in todo}
         skipped = [t.id for t in tasks if t.id not in todo_ids]
-        computed: list[str] = []
 
         def finished() -> int:
             return sum(read_result(out, t) is not None for t in tasks)
 
-        try:
-            bar = tqdm(
-                total=len(tasks),
-                initial=len(skipped),
-                desc=desc,
-                unit="run",
-                disable=None if progress is None else not progress,
-            )
-            with bar:
-                if not todo:
-                    it: Iterator[dict[str, Any]] = (r for r in ())
-                elif jobs == 1:
-                    it = (execute_task(compute, t, out) for t in todo)
-                else:
-                    from joblib import Parallel, delayed
+        def iterate() -> Iterator[dict[str, Any]]:
+            if not todo:
+                return (r for r in ())
+            if jobs == 1:
+                return (execute_task(compute, t, out) for t in todo)
+            from joblib import Parallel, delayed
 
-                    par = Parallel(
-                        n_jobs=jobs, backend="loky", return_as="generator_unordered", batch_size=1
-                    )
-                    it = par(delayed(execute_task)(compute, t, str(out)) for t in todo)
-                with contextlib.closing(it), warnings.catch_warnings():  # type: ignore[type-var]
-                    # loky replaces a worker whose memory grew by 300 MB since its first task
-                    # (long-horizon programs) and warns; it checks between tasks, none is lost
-                    warnings.filterwarnings("ignore", message="A worker stopped while some jobs")
-                    for record in it:
-                        computed.append(record["id"])
-                        bar.update(1)
+            par = Parallel(
+                n_jobs=jobs, backend="loky", return_as="generator_unordered", batch_size=1
+            )
+            return par(delayed(execute_task)(compute, t, str(out)) for t in todo)
+
+        def collect() -> list[dict[str, Any]]:
             results = [read_result(out, t) for t in tasks]
             missing = [t.id for t, r in zip(tasks, results, strict=True) if r is None]
             if missing:
                 raise SweepError(f"result file missing after the run: {missing[0]}")
-        except KeyboardInterrupt:
-            guard.stopping()
-            remove_stale_temp_files(out)
-            name = signal.Signals(guard.signum).name
-            n_done = finished()
-            raise SweepInterrupted(
-                f"{desc} interrupted by {name}: {n_done} of {len(tasks)} runs finished "
-                f"(in {out / 'runs'}); run it again to resume",
-                n_done,
-                len(tasks),
-                int(guard.signum),
-            ) from None
-        except Exception as exc:
-            remove_stale_temp_files(out)
-            msg = " ".join(str(exc).split())
-            raise SweepError(
-                f"{desc} stopped ({type(exc).__name__}: {msg}); {finished()} of {len(tasks)} "
-                f"runs finished (in {out / 'runs'}); run it again to resume"
-            ) from exc
+            return results  # type: ignore[return-value]
+
+        computed, results = _drive(
+            iterate,
+            collect,
+            out=out,
+            label=desc,
+            desc=desc,
+            total=len(tasks),
+            initial=len(skipped),
+            finished=finished,
+            progress=progress,
+            local=True,
+            hint="run it again to resume",
+        )
     return results, computed, skipped  # type: ignore[return-value]
