@@ -260,3 +260,51 @@ def test_bad_shape_and_method_raise():
         attitude.maximize_alignment(np.eye(4))
     with pytest.raises(ValueError):
         attitude.maximize_alignment(np.eye(3), method="svd")
+
+
+# ------------------------------------------------------------------ closed-form batched path
+def test_eigh_4x4_top_matches_numpy_eigh():
+    """Oracle: numpy's eigh. Random symmetric matrices plus a repeated and a nearly repeated top
+    eigenvalue (handed to eigh) and a zero matrix."""
+    from trajopt.attitude import eigh_4x4_top
+
+    rng = np.random.default_rng(5)
+    M = rng.normal(size=(2000, 4, 4)) + 3.0 * np.eye(4)
+    M = M + np.swapaxes(M, 1, 2)
+    M[0] = np.diag([2.0, 2.0, 1.0, -5.0])
+    M[1] = np.diag([2.0, 2.0 - 1e-9, 1.0, -5.0])
+    M[2] = 0.0
+    w, eta = eigh_4x4_top(M)
+    w_ref = np.linalg.eigvalsh(M)
+    np.testing.assert_allclose(w, w_ref, atol=1e-9 * np.abs(w_ref).max())
+    np.testing.assert_allclose(np.linalg.norm(eta, axis=1), 1.0, atol=1e-12)
+    res = np.linalg.norm(np.einsum("nij,nj->ni", M, eta) - w[:, -1:] * eta, axis=1)
+    assert res.max() < 1e-8 * np.abs(w_ref).max()
+    # batched over leading axes
+    w2, eta2 = eigh_4x4_top(M[:12].reshape(3, 4, 4, 4))
+    assert w2.shape == (3, 4, 4) and eta2.shape == (3, 4, 4)
+    np.testing.assert_allclose(w2.reshape(12, 4), w[:12], atol=1e-12)
+
+
+def test_closed_form_method_agrees_with_eig_and_procrustes():
+    """maximize_alignment(method="closed_form") against method="eig" and the SVD Procrustes
+    rotation (an independent oracle of max <C, R> over SO(3))."""
+    rng = np.random.default_rng(11)
+    C = rng.normal(size=(500, 3, 3))
+    cf = attitude.maximize_alignment(C, method="closed_form")
+    ref = attitude.maximize_alignment(C, method="eig")
+    np.testing.assert_allclose(cf.value, ref.value, atol=1e-10)
+    np.testing.assert_allclose(cf.eigenvalues, ref.eigenvalues, atol=1e-9)
+    np.testing.assert_allclose(cf.eigengap, ref.eigengap, atol=1e-9)
+    assert np.array_equal(cf.unique, ref.unique)
+    np.testing.assert_allclose(cf.rotation[ref.unique], ref.rotation[ref.unique], atol=1e-7)
+    U, _, Vt = np.linalg.svd(C)
+    D = np.ones((500, 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    R_svd = (U * D[:, None, :]) @ Vt
+    np.testing.assert_allclose(np.einsum("nij,nij->n", C, R_svd), cf.value, atol=1e-9)
+    np.testing.assert_allclose(cf.rotation, R_svd, atol=1e-6)
+    # rotations exactly (to rounding) in SO(3)
+    RtR = np.swapaxes(cf.rotation, -1, -2) @ cf.rotation
+    np.testing.assert_allclose(RtR, np.broadcast_to(np.eye(3), RtR.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(cf.rotation), 1.0, atol=1e-12)

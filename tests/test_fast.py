@@ -341,32 +341,6 @@ def test_greedy_backends_agree_and_rank_one_with_fixed_positions():
 
 
 # ------------------------------------------------------------------ benchmark pieces (no timing)
-def test_top_eigenpair_4x4_matches_eigh_and_lemma1():
-    from trajopt import bench
-    from trajopt.attitude import maximize_alignment
-
-    rng = np.random.default_rng(5)
-    M = rng.normal(size=(2000, 4, 4)) + 3.0 * np.eye(4)
-    M = M + np.swapaxes(M, 1, 2)
-    M[0] = np.diag([2.0, 2.0, 1.0, -5.0])  # repeated top eigenvalue: handed to eigh
-    M[1] = np.diag([2.0, 2.0 - 1e-9, 1.0, -5.0])  # nearly repeated
-    lam, eta, gap = bench.top_eigenpair_4x4(M)
-    w, V = np.linalg.eigh(M)
-    np.testing.assert_allclose(lam, w[:, -1], atol=1e-9)
-    np.testing.assert_allclose(gap, w[:, -1] - w[:, -2], atol=1e-7)
-    np.testing.assert_allclose(np.linalg.norm(eta, axis=1), 1.0, atol=1e-12)
-    # an eigenvector of the top eigenvalue: residual |M eta - lam eta| (eigh's own accuracy)
-    res = np.linalg.norm(np.einsum("nij,nj->ni", M, eta) - lam[:, None] * eta, axis=1)
-    assert res.max() < 1e-8
-    # Lemma 1 through the closed form: the same rotation and value as maximize_alignment
-    C = rng.normal(size=(500, 3, 3))
-    R, value, gapc = bench.alignment_eig_closed_form(C)
-    ref = maximize_alignment(C)
-    np.testing.assert_allclose(value, ref.value, atol=1e-10)
-    np.testing.assert_allclose(R[ref.unique], ref.rotation[ref.unique], atol=1e-6)
-    np.testing.assert_allclose(gapc, ref.eigengap, atol=1e-7)
-
-
 def test_sparse_rigidity_agrees_with_the_dense_test():
     from trajopt.formation import rigidity_report
 

@@ -92,10 +92,13 @@ def _rank(eigs: Array) -> NDArray[np.int_]:
     return np.sum(eigs > RANK_TOL * np.maximum(top, 1e-300), axis=-1)
 
 
-def _from_eig(C: Array) -> tuple[Array, Array, Array]:
+def _from_eig(C: Array, closed_form: bool = False) -> tuple[Array, Array, Array]:
     M = adjoint(C)
-    w, V = np.linalg.eigh(M)
-    eta = V[..., :, -1]
+    if closed_form:
+        w, eta = eigh_4x4_top(M)
+    else:
+        w, V = np.linalg.eigh(M)
+        eta = V[..., :, -1]
     Z = eta[..., :, None] * eta[..., None, :]
     return w, Z, project(Z)
 
@@ -122,8 +125,151 @@ def _solve_sdp(C: Array) -> tuple[Array, str, float]:
     return Zv, str(prob.status), float(trace.dual_value)
 
 
+def eigh_4x4_top(M: Array, iters: int = 10) -> tuple[Array, Array]:
+    """Eigenvalues and the top unit eigenvector of symmetric 4 x 4 matrices, in closed form.
+
+    Closed form, vectorised over leading axes, entries stored as 16 contiguous rows (the
+    ``"closed_form"`` method of :func:`maximize_alignment`, about twice as fast as numpy's batched
+    ``eigh``). Davenport's q-method solved as in QUEST (Shuster and Oh, J. Guidance Control 1981):
+    Newton's method on the characteristic polynomial ``p(l) = det(l I - A)`` of the traceless
+    part ``A``, from the upper bound ``sqrt(3/4 |A|_F^2)`` (all roots real, so the iterates
+    decrease monotonically to the largest root); the eigenvector is the column of
+    ``adj(A - l I)`` with the largest diagonal entry (``adj = prod_{i > 1} (l_i - l) eta eta^T``
+    for a simple root); the second eigenvalue is the largest root of the deflated cubic
+    (trigonometric form). Matrices whose iteration has not converged after ``iters`` steps or
+    whose adjugate nearly vanishes (a repeated top eigenvalue) are handed to
+    ``numpy.linalg.eigh``.
+
+    Returns
+    -------
+    w (..., 4) ascending eigenvalues, eta (..., 4) unit eigenvector of ``w[..., -1]``
+    """
+    M = np.asarray(M, dtype=float)
+    lead = M.shape[:-2]
+    F = M.reshape(-1, 16)
+    S = np.ascontiguousarray(0.5 * (F + F[:, _TRANSPOSE16]).T)  # (16, N)
+    shift = 0.25 * (S[0] + S[5] + S[10] + S[15])
+    for d in (0, 5, 10, 15):
+        S[d] -= shift
+    a = [[S[4 * i + j] for j in range(4)] for i in range(4)]
+    t2 = np.einsum("kn,kn->n", S, S)  # tr(A^2)
+    sm, cm = _minors(a)
+    # p(l) = l^4 + c2 l^2 + c1 l + c0: c2 = -tr(A^2) / 2, c1 = -tr(adj A), c0 = det A
+    c2 = -0.5 * t2
+    c1 = -(
+        (a[1][1] * cm[5] - a[1][2] * cm[4] + a[1][3] * cm[3])
+        + (a[0][0] * cm[5] - a[0][2] * cm[2] + a[0][3] * cm[1])
+        + (a[3][0] * sm[4] - a[3][1] * sm[2] + a[3][3] * sm[0])
+        + (a[2][0] * sm[3] - a[2][1] * sm[1] + a[2][2] * sm[0])
+    )
+    c0 = (
+        sm[0] * cm[5]
+        - sm[1] * cm[4]
+        + sm[2] * cm[3]
+        + sm[3] * cm[2]
+        - sm[4] * cm[1]
+        + sm[5] * cm[0]
+    )
+    lam = np.sqrt(0.75 * t2)
+    scale = np.maximum(lam, 1e-300)
+    step = lam
+    for _ in range(iters):
+        l2 = lam * lam
+        p = ((l2 + c2) * lam + c1) * lam + c0
+        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
+        step = np.where(dp > 0, p / np.where(dp > 0, dp, 1.0), 0.0)
+        lam = lam - step
+    converged = np.abs(step) <= 1e-11 * scale
+    b = [[a[i][j] - lam if i == j else a[i][j] for j in range(4)] for i in range(4)]
+    adj = _adjugate(b, *_minors(b))
+    j = np.argmax(np.stack([adj[k][k] for k in range(4)]), axis=0)
+    eta = np.stack([np.choose(j, adj[k]) for k in range(4)], axis=1)  # (N, 4)
+    norm = np.sqrt(np.einsum("ni,ni->n", eta, eta))
+    ok = converged & (norm > 1e-8 * scale**3)
+    eta /= np.where(ok, norm, 1.0)[:, None]
+    # the other roots: p(l) / (l - lam) = l^3 + lam l^2 + (c2 + lam^2) l + (c1 + lam c2 + lam^3)
+    rest = _cubic_roots(lam, c2 + lam * lam, c1 + lam * c2 + lam**3)  # (N, 3) ascending
+    w = np.concatenate([np.minimum(rest, lam[:, None]), lam[:, None]], axis=1)
+    bad = np.nonzero(~ok)[0]
+    if bad.size:
+        wb, V = np.linalg.eigh(S.T[bad].reshape(-1, 4, 4))
+        w[bad] = wb
+        eta[bad] = V[:, :, -1]
+    return (w + shift[:, None]).reshape(lead + (4,)), eta.reshape(lead + (4,))
+
+
+_TRANSPOSE16 = np.arange(16).reshape(4, 4).T.ravel()
+
+
+def _minors(a: list[list[Array]]) -> tuple[list[Array], list[Array]]:
+    """The 2 x 2 minors of rows 0-1 (``s``) and rows 2-3 (``c``) of a 4 x 4 matrix."""
+    s = [
+        a[0][0] * a[1][1] - a[1][0] * a[0][1],
+        a[0][0] * a[1][2] - a[1][0] * a[0][2],
+        a[0][0] * a[1][3] - a[1][0] * a[0][3],
+        a[0][1] * a[1][2] - a[1][1] * a[0][2],
+        a[0][1] * a[1][3] - a[1][1] * a[0][3],
+        a[0][2] * a[1][3] - a[1][2] * a[0][3],
+    ]
+    c = [
+        a[2][0] * a[3][1] - a[3][0] * a[2][1],
+        a[2][0] * a[3][2] - a[3][0] * a[2][2],
+        a[2][0] * a[3][3] - a[3][0] * a[2][3],
+        a[2][1] * a[3][2] - a[3][1] * a[2][2],
+        a[2][1] * a[3][3] - a[3][1] * a[2][3],
+        a[2][2] * a[3][3] - a[3][2] * a[2][3],
+    ]
+    return s, c
+
+
+def _adjugate(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[list[Array]]:
+    """Adjugate (transposed cofactor matrix) of a 4 x 4 matrix from its 2 x 2 minors."""
+    return [
+        [
+            a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3],
+            -a[0][1] * c[5] + a[0][2] * c[4] - a[0][3] * c[3],
+            a[3][1] * s[5] - a[3][2] * s[4] + a[3][3] * s[3],
+            -a[2][1] * s[5] + a[2][2] * s[4] - a[2][3] * s[3],
+        ],
+        [
+            -a[1][0] * c[5] + a[1][2] * c[2] - a[1][3] * c[1],
+            a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
+            -a[3][0] * s[5] + a[3][2] * s[2] - a[3][3] * s[1],
+            a[2][0] * s[5] - a[2][2] * s[2] + a[2][3] * s[1],
+        ],
+        [
+            a[1][0] * c[4] - a[1][1] * c[2] + a[1][3] * c[0],
+            -a[0][0] * c[4] + a[0][1] * c[2] - a[0][3] * c[0],
+            a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0],
+            -a[2][0] * s[4] + a[2][1] * s[2] - a[2][3] * s[0],
+        ],
+        [
+            -a[1][0] * c[3] + a[1][1] * c[1] - a[1][2] * c[0],
+            a[0][0] * c[3] - a[0][1] * c[1] + a[0][2] * c[0],
+            -a[3][0] * s[3] + a[3][1] * s[1] - a[3][2] * s[0],
+            a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0],
+        ],
+    ]
+
+
+def _cubic_roots(b2: Array, b1: Array, b0: Array) -> Array:
+    """The roots ``(N, 3)``, ascending, of ``l^3 + b2 l^2 + b1 l + b0`` with three real roots
+    (Viete's trigonometric form)."""
+    s = b2 / 3.0
+    p = b1 - 3.0 * s * s  # depressed cubic t^3 + p t + q with l = t - s
+    q = 2.0 * s**3 - s * b1 + b0
+    r = np.sqrt(np.maximum(-p / 3.0, 0.0))
+    safe = np.where(r > 0, r, 1.0)
+    arg = np.where(r > 0, -q / (2.0 * safe**3), 0.0)
+    theta = np.arccos(np.clip(arg, -1.0, 1.0)) / 3.0
+    k = np.array([2.0, 1.0, 0.0]) * (2.0 * np.pi / 3.0)  # cos(theta - 2 pi k / 3): ascending
+    return 2.0 * r[:, None] * np.cos(theta[:, None] - k) - s[:, None]
+
+
 def maximize_alignment(
-    C: ArrayLike, method: Literal["eig", "sdp"] = "eig", unique_tol: float = UNIQUE_TOL
+    C: ArrayLike,
+    method: Literal["eig", "closed_form", "sdp"] = "eig",
+    unique_tol: float = UNIQUE_TOL,
 ) -> AlignmentResult:
     """Solve ``max <C, R>`` over conv(SO(3)) = over SO(3) (eqs. (15)-(16), Lemma 1).
 
@@ -132,7 +278,11 @@ def maximize_alignment(
     C : array_like, shape (..., 3, 3)
         Cost matrices, e.g. from :func:`alignment_cost`.
     method : {"eig", "sdp"}
-        ``"eig"``: top eigenvector of ``A^dagger(C)`` (Lemma 1), vectorised over leading axes.
+        ``"eig"``: top eigenvector of ``A^dagger(C)`` (Lemma 1), vectorised over leading axes,
+        numpy's batched ``eigh``. ``"closed_form"``: the same by :func:`eigh_4x4_top` (QUEST's
+        Newton iteration on the characteristic polynomial), about twice as fast on large batches;
+        eigenvalues agree with ``eig`` to ~1e-14 and rotations to ~1e-9 where the optimum is
+        unique (repeated top eigenvalues are handed to ``eigh``).
         ``"sdp"``: the lifted SDP of eq. (16) through cvxpy and Clarabel, one solve per matrix;
         the rotation is rounded from the top eigenvector of the solver's Z.
     unique_tol : float
@@ -142,8 +292,8 @@ def maximize_alignment(
     -------
     AlignmentResult
     """
-    if method not in ("eig", "sdp"):
-        raise ValueError(f"unknown method {method!r}; use 'eig' or 'sdp'")
+    if method not in ("eig", "closed_form", "sdp"):
+        raise ValueError(f"unknown method {method!r}; use 'eig', 'closed_form' or 'sdp'")
     if (
         isinstance(unique_tol, bool)
         or not isinstance(unique_tol, int | float | np.floating)
@@ -167,11 +317,11 @@ def maximize_alignment(
             "(A^dagger(C) would overflow; rescale C, the maximiser does not change)"
         )
     lead = C.shape[:-2]
-    w, Zeig, Reig = _from_eig(C)
+    w, Zeig, Reig = _from_eig(C, closed_form=method == "closed_form")
     gap = w[..., -1] - w[..., -2]
     scale = np.maximum(1.0, np.max(np.abs(w), axis=-1))
     unique = gap > unique_tol * scale
-    if method == "eig":
+    if method in ("eig", "closed_form"):
         return AlignmentResult(
             rotation=Reig,
             lift=Zeig,

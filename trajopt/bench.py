@@ -12,8 +12,8 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   with the fast one given the reference's previous plan, so that both solve the same program at
   every state: ``objective_rel_diff`` is the largest ``|f_fast - f_cvxpy| / |f_cvxpy|``.
 * ``attitude_batch``: :func:`trajopt.attitude.maximize_alignment` (``method="eig"``) on a batch of
-  random cost matrices, agent-solves per second; and, for comparison, :func:`top_eigenpair_4x4`,
-  a closed-form batched alternative to numpy's ``eigh`` proposed for that function.
+  random cost matrices, agent-solves per second, for ``method="eig"`` (numpy's batched ``eigh``)
+  and ``method="closed_form"`` (:func:`trajopt.attitude.eigh_4x4_top`).
 * ``scaling``: N in {7, 30, 100, 300, 1000} agents on random rigid sparse graphs
   (:func:`trajopt.scenario.sparse_rigid`, about 6 measured bearings per agent), H in {5, 10, 20}:
   median wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory
@@ -215,166 +215,10 @@ def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> d
 
 
 # ------------------------------------------------------------------------------ attitude batch
-def top_eigenpair_4x4(M: Array, iters: int = 10) -> tuple[Array, Array, Array]:
-    """Largest eigenvalue, a unit eigenvector and the eigengap of symmetric 4 x 4 matrices.
-
-    Closed form, vectorised over leading axes, entries stored as 16 contiguous rows (proposed as
-    a faster path for the ``eig`` method of :func:`trajopt.attitude.maximize_alignment`; not used
-    there). Davenport's q-method solved as in QUEST (Shuster and Oh, J. Guidance Control 1981):
-    Newton's method on the characteristic polynomial ``p(l) = det(l I - A)`` of the traceless
-    part ``A``, from the upper bound ``sqrt(3/4 |A|_F^2)`` (all roots real, so the iterates
-    decrease monotonically to the largest root); the eigenvector is the column of
-    ``adj(A - l I)`` with the largest diagonal entry (``adj = prod_{i > 1} (l_i - l) eta eta^T``
-    for a simple root); the second eigenvalue is the largest root of the deflated cubic
-    (trigonometric form). Matrices whose iteration has not converged after ``iters`` steps or
-    whose adjugate nearly vanishes (a repeated top eigenvalue) are handed to
-    ``numpy.linalg.eigh``.
-
-    Returns
-    -------
-    lam (...,), eta (..., 4), gap (...,) = lambda_1 - lambda_2
-    """
-    M = np.asarray(M, dtype=float)
-    lead = M.shape[:-2]
-    F = M.reshape(-1, 16)
-    S = np.ascontiguousarray(0.5 * (F + F[:, _TRANSPOSE16]).T)  # (16, N)
-    shift = 0.25 * (S[0] + S[5] + S[10] + S[15])
-    for d in (0, 5, 10, 15):
-        S[d] -= shift
-    a = [[S[4 * i + j] for j in range(4)] for i in range(4)]
-    t2 = np.einsum("kn,kn->n", S, S)  # tr(A^2)
-    sm, cm = _minors(a)
-    # p(l) = l^4 + c2 l^2 + c1 l + c0: c2 = -tr(A^2) / 2, c1 = -tr(adj A), c0 = det A
-    c2 = -0.5 * t2
-    c1 = -(
-        (a[1][1] * cm[5] - a[1][2] * cm[4] + a[1][3] * cm[3])
-        + (a[0][0] * cm[5] - a[0][2] * cm[2] + a[0][3] * cm[1])
-        + (a[3][0] * sm[4] - a[3][1] * sm[2] + a[3][3] * sm[0])
-        + (a[2][0] * sm[3] - a[2][1] * sm[1] + a[2][2] * sm[0])
-    )
-    c0 = (
-        sm[0] * cm[5]
-        - sm[1] * cm[4]
-        + sm[2] * cm[3]
-        + sm[3] * cm[2]
-        - sm[4] * cm[1]
-        + sm[5] * cm[0]
-    )
-    lam = np.sqrt(0.75 * t2)
-    scale = np.maximum(lam, 1e-300)
-    step = lam
-    for _ in range(iters):
-        l2 = lam * lam
-        p = ((l2 + c2) * lam + c1) * lam + c0
-        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
-        step = np.where(dp > 0, p / np.where(dp > 0, dp, 1.0), 0.0)
-        lam = lam - step
-    converged = np.abs(step) <= 1e-11 * scale
-    b = [[a[i][j] - lam if i == j else a[i][j] for j in range(4)] for i in range(4)]
-    adj = _adjugate(b, *_minors(b))
-    j = np.argmax(np.stack([adj[k][k] for k in range(4)]), axis=0)
-    eta = np.stack([np.choose(j, adj[k]) for k in range(4)], axis=1)  # (N, 4)
-    norm = np.sqrt(np.einsum("ni,ni->n", eta, eta))
-    ok = converged & (norm > 1e-8 * scale**3)
-    eta /= np.where(ok, norm, 1.0)[:, None]
-    # the other roots: p(l) / (l - lam) = l^3 + lam l^2 + (c2 + lam^2) l + (c1 + lam c2 + lam^3)
-    second = _largest_cubic_root(lam, c2 + lam * lam, c1 + lam * c2 + lam**3)
-    gap = lam - second
-    bad = np.nonzero(~ok)[0]
-    if bad.size:
-        w, V = np.linalg.eigh(S.T[bad].reshape(-1, 4, 4))
-        lam[bad] = w[:, -1]
-        eta[bad] = V[:, :, -1]
-        gap[bad] = w[:, -1] - w[:, -2]
-    return (lam + shift).reshape(lead), eta.reshape(lead + (4,)), gap.reshape(lead)
-
-
-_TRANSPOSE16 = np.arange(16).reshape(4, 4).T.ravel()
-
-
-def _minors(a: list[list[Array]]) -> tuple[list[Array], list[Array]]:
-    """The 2 x 2 minors of rows 0-1 (``s``) and rows 2-3 (``c``) of a 4 x 4 matrix."""
-    s = [
-        a[0][0] * a[1][1] - a[1][0] * a[0][1],
-        a[0][0] * a[1][2] - a[1][0] * a[0][2],
-        a[0][0] * a[1][3] - a[1][0] * a[0][3],
-        a[0][1] * a[1][2] - a[1][1] * a[0][2],
-        a[0][1] * a[1][3] - a[1][1] * a[0][3],
-        a[0][2] * a[1][3] - a[1][2] * a[0][3],
-    ]
-    c = [
-        a[2][0] * a[3][1] - a[3][0] * a[2][1],
-        a[2][0] * a[3][2] - a[3][0] * a[2][2],
-        a[2][0] * a[3][3] - a[3][0] * a[2][3],
-        a[2][1] * a[3][2] - a[3][1] * a[2][2],
-        a[2][1] * a[3][3] - a[3][1] * a[2][3],
-        a[2][2] * a[3][3] - a[3][2] * a[2][3],
-    ]
-    return s, c
-
-
-def _adjugate(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[list[Array]]:
-    """Adjugate (transposed cofactor matrix) of a 4 x 4 matrix from its 2 x 2 minors."""
-    return [
-        [
-            a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3],
-            -a[0][1] * c[5] + a[0][2] * c[4] - a[0][3] * c[3],
-            a[3][1] * s[5] - a[3][2] * s[4] + a[3][3] * s[3],
-            -a[2][1] * s[5] + a[2][2] * s[4] - a[2][3] * s[3],
-        ],
-        [
-            -a[1][0] * c[5] + a[1][2] * c[2] - a[1][3] * c[1],
-            a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
-            -a[3][0] * s[5] + a[3][2] * s[2] - a[3][3] * s[1],
-            a[2][0] * s[5] - a[2][2] * s[2] + a[2][3] * s[1],
-        ],
-        [
-            a[1][0] * c[4] - a[1][1] * c[2] + a[1][3] * c[0],
-            -a[0][0] * c[4] + a[0][1] * c[2] - a[0][3] * c[0],
-            a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0],
-            -a[2][0] * s[4] + a[2][1] * s[2] - a[2][3] * s[0],
-        ],
-        [
-            -a[1][0] * c[3] + a[1][1] * c[1] - a[1][2] * c[0],
-            a[0][0] * c[3] - a[0][1] * c[1] + a[0][2] * c[0],
-            -a[3][0] * s[3] + a[3][1] * s[1] - a[3][2] * s[0],
-            a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0],
-        ],
-    ]
-
-
-def _largest_cubic_root(b2: Array, b1: Array, b0: Array) -> Array:
-    """Largest root of ``l^3 + b2 l^2 + b1 l + b0`` with three real roots (Viete)."""
-    s = b2 / 3.0
-    p = b1 - 3.0 * s * s  # depressed cubic t^3 + p t + q with l = t - s
-    q = 2.0 * s**3 - s * b1 + b0
-    r = np.sqrt(np.maximum(-p / 3.0, 0.0))
-    safe = np.where(r > 0, r, 1.0)
-    arg = np.where(r > 0, -q / (2.0 * safe**3), 0.0)
-    theta = np.arccos(np.clip(arg, -1.0, 1.0)) / 3.0
-    return 2.0 * r * np.cos(theta) - s
-
-
-def alignment_eig_closed_form(C: Array) -> tuple[Array, Array, Array]:
-    """Lemma 1 with :func:`top_eigenpair_4x4`: rotations ``A(eta eta^T)``, values
-    ``lambda_max(A^dagger(C))`` and eigengaps, batched (``A^dagger`` and ``A`` as one matrix
-    product each with the 9 x 16 basis of :func:`trajopt.lift.basis`)."""
-    from trajopt.lift import basis
-
-    C = np.asarray(C, dtype=float)
-    lead = C.shape[:-2]
-    Bm = basis(3).reshape(9, 16)
-    Mf = C.reshape(-1, 9) @ Bm
-    lam, eta, gap = top_eigenpair_4x4(Mf.reshape(-1, 4, 4))
-    Z = (eta[:, :, None] * eta[:, None, :]).reshape(-1, 16)
-    R = (Z @ Bm.T).reshape(lead + (3, 3))
-    return R, lam.reshape(lead), gap.reshape(lead)
-
-
 def bench_attitude_batch(batch: int = 1_000_000, repeats: int = 3, seed: int = 0) -> dict:
     """Agent-solves per second of ``maximize_alignment(C, method="eig")`` on ``batch`` random
     cost matrices (each the alignment cost of 4 random bearings), and of the closed-form
-    :func:`top_eigenpair_4x4` path with its largest deviation from ``eigh``."""
+    ``method="closed_form"`` with its largest deviation from ``"eig"``."""
     from trajopt.attitude import alignment_cost, maximize_alignment
 
     rng = np.random.default_rng(seed)
@@ -391,19 +235,23 @@ def bench_attitude_batch(batch: int = 1_000_000, repeats: int = 3, seed: int = 0
     ptimes = []
     for _ in range(repeats):
         t = time.perf_counter()
-        R, lam, gap = alignment_eig_closed_form(C)
+        cf = maximize_alignment(C, method="closed_form")
         ptimes.append(time.perf_counter() - t)
-    value = np.einsum("nij,nij->n", C, R)
+    eig_rate = batch / float(np.median(times))
+    cf_rate = batch / float(np.median(ptimes))
     return {
         "batch": batch,
         "repeats": repeats,
-        "solves_per_s": batch / float(np.median(times)),
-        "proposed_solves_per_s": batch / float(np.median(ptimes)),
-        "proposed_max_value_error": float(np.max(np.abs(value - res.value))),
-        "proposed_max_eigenvalue_error": float(np.max(np.abs(lam - res.eigenvalues[:, -1]))),
-        "proposed_max_eigengap_error": float(np.max(np.abs(gap - res.eigengap))),
-        "proposed_max_rotation_error_unique": float(
-            np.max(np.abs(R - res.rotation)[res.unique], initial=0.0)
+        # the library's fastest Lemma 1 path (both are public methods of maximize_alignment)
+        "solves_per_s": max(eig_rate, cf_rate),
+        "method": "closed_form" if cf_rate >= eig_rate else "eig",
+        "eig_solves_per_s": eig_rate,
+        "closed_form_solves_per_s": cf_rate,
+        "closed_form_max_value_error": float(np.max(np.abs(cf.value - res.value))),
+        "closed_form_max_eigenvalue_error": float(np.max(np.abs(cf.eigenvalues - res.eigenvalues))),
+        "closed_form_max_eigengap_error": float(np.max(np.abs(cf.eigengap - res.eigengap))),
+        "closed_form_max_rotation_error_unique": float(
+            np.max(np.abs(cf.rotation - res.rotation)[res.unique], initial=0.0)
         ),
     }
 
@@ -655,10 +503,12 @@ def format_table(res: dict[str, Any]) -> str:
             "",
         ]
     lines += [
-        f"Attitude relaxation batch ({a['batch']} agents): maximize_alignment(eig) "
-        f"{a['solves_per_s']:.3g} solves/s (target >= {TARGETS['attitude_solves_per_s']:.0e}); "
-        f"closed-form top eigenpair (proposed) {a['proposed_solves_per_s']:.3g} solves/s, "
-        f"max value error {a['proposed_max_value_error']:.1e}",
+        f"Attitude relaxation batch ({a['batch']} agents): maximize_alignment "
+        f"{a['solves_per_s']:.3g} solves/s with method={a['method']!r} (target >= "
+        f"{TARGETS['attitude_solves_per_s']:.0e}); eig {a['eig_solves_per_s']:.3g}, closed_form "
+        f"{a['closed_form_solves_per_s']:.3g} solves/s, max value difference "
+        f"{a['closed_form_max_value_error']:.1e}, max rotation difference (unique optima) "
+        f"{a['closed_form_max_rotation_error_unique']:.1e}",
         "",
         "Scaling (fast ConvexMPC, sparse random rigid graphs, ~6 bearings per agent)",
         f"  {'N':>5} {'H':>3} {'N*H':>6} {'median/step':>12} {'peak MB':>8}  note",
@@ -768,11 +618,13 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     a = res["attitude_batch"]
     pdf.paragraph(
         f"Batched attitude relaxation (Lemma 1, {a['batch']} cost matrices): "
-        f"maximize_alignment(method='eig') {a['solves_per_s']:.3g} agent-solves per second "
-        f"(numpy eigh on (N, 4, 4)); the closed-form top eigenpair proposed in trajopt.bench "
-        f"(QUEST-style Newton on the characteristic polynomial and an adjugate column) "
-        f"{a['proposed_solves_per_s']:.3g} per second, largest value difference "
-        f"{a['proposed_max_value_error']:.1e}. Target {TARGETS['attitude_solves_per_s']:.0e}."
+        f"maximize_alignment(method='eig') {a['eig_solves_per_s']:.3g} agent-solves per second "
+        f"(numpy eigh on (N, 4, 4)); method='closed_form' (QUEST-style Newton on the "
+        f"characteristic polynomial and an adjugate column, trajopt.attitude.eigh_4x4_top) "
+        f"{a['closed_form_solves_per_s']:.3g} per second, largest value difference "
+        f"{a['closed_form_max_value_error']:.1e}, largest rotation difference where the optimum "
+        f"is unique {a['closed_form_max_rotation_error_unique']:.1e}. Target "
+        f"{TARGETS['attitude_solves_per_s']:.0e}."
     )
     summary["attitude_batch"] = a
     rows_s = res["scaling"]
@@ -883,6 +735,5 @@ __all__ = [
     "run",
     "scaling_case",
     "section_performance",
-    "top_eigenpair_4x4",
     "write_json",
 ]
