@@ -11,7 +11,7 @@ import pytest
 from trajopt import scenario as S
 from trajopt.attitude import alignment_cost, maximize_alignment
 from trajopt.controllers.convex import ConvexMPC, GreedyRelaxation, bearing_model_data
-from trajopt.formation import bearing_error, relative_directions
+from trajopt.formation import bearing_error, bearings, relative_directions
 from trajopt.lie import exp_so3, hat, random_rotation
 from trajopt.lift import in_conv_so3
 from trajopt.simulate import State, plant_step, simulate
@@ -44,6 +44,8 @@ def test_program_is_dpp_and_compiled_once():
 
 
 def test_greedy_is_the_one_stage_mpc():
+    """API check, not evidence: GreedyRelaxation is a named ConvexMPC(horizon=1) (it passes
+    horizon=1 to ConvexMPC), so the two give identical inputs."""
     sc = S.paper_rigid(2)
     g, m = GreedyRelaxation(), ConvexMPC(horizon=1)
     tg = simulate(sc, g, steps=5)
@@ -129,7 +131,35 @@ def test_coupled_model_gradient_matches_finite_differences():
         dm = (model(h * dp, h * dth) - model(-h * dp, -h * dth)) / (2 * h)
         df = (phi(h * dp, h * dth) - phi(-h * dp, -h * dth)) / (2 * h)
         assert abs(dm - df) < 1e-6 * max(1.0, abs(df))
-        assert model(z, z) - phi(z, z) == pytest.approx(model(z, z) - phi(z, z))
+        assert model(z, z) == pytest.approx(phi(z, z) + float(np.sum(lin * R0.reshape(sc.n, 9))))
+
+
+@pytest.mark.parametrize("model", ["coupled", "joint", "split"])
+def test_bearing_model_residual_is_a_first_order_model_of_the_bearings(model):
+    """Oracle: the exact bearings b(p0 + h dp, R0 exp(h dtheta)) (eq. (2)). The linear residual
+    r - J (p_i - p_j) - K vec(X_i) matches b* - b to second order in h (error ratio 100 per
+    decade) for the coupled and joint models, which is what checks the coupling matrix K; the
+    split model's residual ignores the attitude (the alignment term handles it), so it is
+    second order only in the positions."""
+    sc = S.paper_rigid(4)
+    p0, R0, e = sc.positions, sc.rotations, sc.edges
+    lin, J, K, r = (
+        x[0] for x in bearing_model_data(model, p0[None], R0[None], e, sc.desired_bearings, sc.n)
+    )
+    rng = np.random.default_rng(2)
+    dp = rng.normal(size=(sc.n, 3))
+    dth = rng.normal(size=(sc.n, 3)) * (0.0 if model == "split" else 1.0)
+    errs = []
+    for h in (1e-2, 1e-3, 1e-4):
+        p, X = p0 + h * dp, R0 @ exp_so3(h * dth)
+        res = (
+            r
+            - np.einsum("eab,eb->ea", J, p[e[:, 0]] - p[e[:, 1]])
+            - np.einsum("eab,eb->ea", K, X.reshape(sc.n, 9)[e[:, 0]])
+        )
+        errs.append(np.abs(res - (sc.desired_bearings - bearings(p, X, e))).max())
+    assert errs[0] / errs[1] > 90 and errs[1] / errs[2] > 90, errs
+    assert errs[2] < 1e-6
 
 
 def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
@@ -153,7 +183,7 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
 
 @pytest.mark.parametrize("cls", [GreedyRelaxation, lambda: ConvexMPC(horizon=5)])
 def test_converges_on_paper_rigid(cls):
-    """Budget: greedy needs 253 steps, H = 5 about 140 (measured); allow 400."""
+    """Budget: greedy needs 233 steps, H = 5 about 140 (measured); allow 400."""
     tr = simulate(S.paper_rigid(0), cls(), steps=400, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
     assert tr.steps_to(1e-6) is not None and tr.steps_to(1e-6) <= 400

@@ -5,7 +5,8 @@ Both backends solve one convex program per step. The checks, from strongest to w
 * the same program: the reference's solution, put into the fast backend's conic data, is
   feasible there and has the reference's objective value (and the converse through cvxpy's own
   expressions), to rounding; this does not depend on either solver's accuracy;
-* the same optimal value, within 1e-6 relative;
+* the same optimal value, within 1e-6 relative when both first attempts succeed (1e-5 after a
+  retry with the safer, regularised settings);
 * the same inputs, within what the solvers' tolerances determine: the energy makes the objective
   ``mu``-strongly convex in the inputs (``mu = lambda_min(W1, W2)``), so a feasible point with
   objective ``f`` has inputs within ``sqrt(2 (f - f*) / mu)`` of the optimal ones, and
@@ -169,17 +170,28 @@ def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
     assert a["status"] == "optimal" and b["status"] == "optimal", (what, a, b)
     assert set(a) == set(b), what  # same info keys
     fa, fb = a["objective"], b["objective"]
-    assert abs(fa - fb) <= 1e-6 * abs(fb), (what, fa, fb)
+    # 1e-6 relative when both first attempts succeeded. A retried step (RETRY_SETTINGS: static
+    # regularisation 1e-7, then looser gaps up to 1e-6 absolute) agrees less well: measured on
+    # paper_rigid(1), H = 3, a retried fast solve 1.1e-6 above a point the reference found that
+    # is feasible in the fast program to 5e-11 (2.9e-6 relative; Clarabel's dual bound there was
+    # not a bound): 1e-5 relative for retried steps.
+    gap_abs = max(_gap_tol(a["attempts"], "tol_gap_abs"), _gap_tol(b["attempts"], "tol_gap_abs"))
+    rel = 1e-6 if a["attempts"] == b["attempts"] == 1 else 1e-5
+    allowed = max(rel * abs(fb), 2 * gap_abs)
+    assert abs(fa - fb) <= allowed, (what, fa, fb)
     pf = cf._program
     # the reference's point in the fast program: feasible, same objective (solver-independent)
     xc = _cvxpy_solution_in_fast(cf, cc)
     viol = pf.violation(xc)
-    assert max(viol.values()) < 1e-7, (what, viol)
+    # 10 x the feasibility tolerance of the attempt that produced the point (1e-8, or 1e-7 after
+    # the last retry), relative like Clarabel's: to max(1, |b|, |A x|) (infinity norms)
+    scale = max(1.0, np.abs(pf.b).max(), np.abs(pf.A_matrix() @ xc).max())
+    assert max(viol.values()) < 10 * _gap_tol(b["attempts"], "tol_feas") * scale, (what, viol)
     assert pf.objective(xc) == pytest.approx(fb, rel=1e-10, abs=1e-10), what
     # and the fast point in the cvxpy program
     value, cviol = _fast_solution_in_cvxpy(cf, cc)
     assert value == pytest.approx(fa, rel=1e-10, abs=1e-10), what
-    assert cviol < 1e-7, (what, cviol)
+    assert cviol < 10 * _gap_tol(a["attempts"], "tol_feas"), (what, cviol)
     # inputs: strong convexity in (v, omega) bounds their distance by the suboptimalities
     s = cf.scenario
     mu = min(np.linalg.eigvalsh(s.W1)[0], np.linalg.eigvalsh(s.W2)[0])
@@ -192,15 +204,19 @@ def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
     uf = np.concatenate([pf.v.value.ravel(), pf.w.value.ravel()])
     uc = np.concatenate([cc._program.v.value.ravel(), cc._program.w.value.ravel()])
     assert np.linalg.norm(uf - uc) <= bound, (what, np.linalg.norm(uf - uc), bound)
-    return {"du": max(np.abs(vf - vc).max(), np.abs(wf - wc).max()), "rel": abs(fa - fb) / fb}
+    return {
+        "du": max(np.abs(vf - vc).max(), np.abs(wf - wc).max()),
+        "rel": abs(fa - fb) / abs(fb),
+        "within": abs(fa - fb) / allowed,
+    }
 
 
-def _gap_tol(attempts: int) -> float:
-    """Clarabel's relative gap tolerance of attempt ``attempts`` (1 = base settings)."""
-    opts = {"tol_gap_rel": 1e-8, **CLARABEL_SETTINGS}
+def _gap_tol(attempts: int, key: str = "tol_gap_rel") -> float:
+    """Clarabel's tolerance ``key`` of attempt ``attempts`` (1 = base settings)."""
+    opts = {"tol_gap_rel": 1e-8, "tol_gap_abs": 1e-8, "tol_feas": 1e-8, **CLARABEL_SETTINGS}
     if attempts > 1:
         opts.update(RETRY_SETTINGS[attempts - 2])
-    return float(opts["tol_gap_rel"])
+    return float(opts[key])
 
 
 def _run_grid(horizons: tuple[int, ...], options: dict[str, dict]) -> list[dict]:
@@ -230,19 +246,19 @@ def _first(c: ConvexMPC) -> tuple[np.ndarray, np.ndarray]:
 def test_same_program_and_plan_h1_every_option():
     """H = 1: every bearing model, LQR terminal, agent coupling, fixed positions."""
     res = _run_grid((1,), OPTIONS)
-    assert max(r["rel"] for r in res) < 1e-6
+    assert max(r["within"] for r in res) <= 1.0
 
 
 def test_same_program_and_plan_h3():
     res = _run_grid((3,), {k: OPTIONS[k] for k in ("coupled", "lqr", "agent")})
-    assert max(r["rel"] for r in res) < 1e-6
+    assert max(r["within"] for r in res) <= 1.0
 
 
 @pytest.mark.slow
 def test_same_program_and_plan_h3_h10_every_option():
     """H in {3, 10} with every option set (about 3 minutes)."""
     res = _run_grid((3, 10), OPTIONS)
-    assert max(r["rel"] for r in res) < 1e-6
+    assert max(r["within"] for r in res) <= 1.0
 
 
 def test_closed_loop_trajectories_agree():

@@ -364,8 +364,18 @@ def test_adjoint_rejects_bad_shape():
 
 
 def test_random_psd_points_map_into_hull():
-    """A(Z) for PSD trace-one Z lies in conv(SO(3)): the hull statement, one direction."""
+    """A(Z) for PSD trace-one Z lies in conv(SO(3)): the hull statement, one direction.
+
+    Independent oracle (not in_conv_so3, which only recomputes lambda_min(Z)): a point of the
+    hull satisfies every supporting inequality <C, X> <= max_{R in SO(3)} <C, R>, the latter from
+    the SVD Procrustes solution; tested with random C, and its singular values are <= 1."""
     rng = np.random.default_rng(60)
     for _ in range(100):
         X = lift.project(random_psd_trace_one(rng, 4))
-        assert lift.in_conv_so3(X, tol=1e-12)
+        C = rng.normal(size=(20, 3, 3))
+        U, _, Vt = np.linalg.svd(C)
+        D = np.ones((20, 3))
+        D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+        best = np.einsum("nij,nij->n", C, (U * D[:, None, :]) @ Vt)
+        assert np.all(np.einsum("nij,ij->n", C, X) <= best + 1e-12)
+        assert np.linalg.svd(X, compute_uv=False).max() <= 1 + 1e-12

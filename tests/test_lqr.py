@@ -133,11 +133,36 @@ def test_error_space_cost_to_go(sc):
         z = sol.U.T @ dx
         assert 0.5 * e @ sol.M @ e == pytest.approx(0.5 * z @ sol.P @ z, rel=1e-9)
     M = terminal_cost_matrix(sc, sc.positions, sc.rotations)
-    assert np.allclose(M, sol.M)
     assert M.shape == (3 * sc.m, 3 * sc.m)
     w = np.linalg.eigvalsh(M)
     assert w.min() > -1e-9 * w.max()
-    assert int(np.sum(w > 1e-9 * w.max())) == sol.rank
+
+
+@pytest.mark.parametrize("sc", scenarios()[:2], ids=lambda s: s.name)
+def test_terminal_cost_is_the_tail_after_stage_h(sc):
+    """Regression: the terminal weight was the full cost-to-go M, which counts the stage-H
+    bearing cost a second time. Oracle: the LQR closed loop of the linearised model rolled out
+    from z_H, summing the state cost from stage H + 1 on and the input cost from stage H on."""
+    sol = solve(sc)
+    M_H = terminal_cost_matrix(sc, sc.positions, sc.rotations)
+    W = lqr.stage_weight(sc.W1, sc.W2, sc.n)
+    Bz = sc.step * sol.U.T
+    Q = (sol.Bt @ sol.U).T @ (sol.Bt @ sol.U)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        dx = rng.standard_normal(6 * sc.n)
+        e, z = sol.Bt @ dx, sol.U.T @ dx
+        tail = 0.0
+        for _ in range(20000):
+            u = -sol.K @ z
+            tail += 0.5 * u @ W @ u
+            z = z + Bz @ u
+            tail += 0.5 * z @ Q @ z
+            if z @ z < 1e-30:
+                break
+        assert 0.5 * e @ M_H @ e == pytest.approx(tail, rel=1e-6)
+        # and it is the full cost-to-go minus the stage cost 1/2 |e|^2
+        assert 0.5 * e @ M_H @ e == pytest.approx(0.5 * e @ sol.M @ e - 0.5 * e @ e, rel=1e-9)
 
 
 def test_fallback_to_scipy_when_dlqr_fails(monkeypatch):

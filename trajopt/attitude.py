@@ -277,7 +277,7 @@ def maximize_alignment(
     ----------
     C : array_like, shape (..., 3, 3)
         Cost matrices, e.g. from :func:`alignment_cost`.
-    method : {"eig", "sdp"}
+    method : {"eig", "closed_form", "sdp"}
         ``"eig"``: top eigenvector of ``A^dagger(C)`` (Lemma 1), vectorised over leading axes,
         numpy's batched ``eigh``. ``"closed_form"``: the same by :func:`eigh_4x4_top` (QUEST's
         Newton iteration on the characteristic polynomial), about twice as fast on large batches;

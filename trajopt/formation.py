@@ -15,8 +15,10 @@ The rigidity matrix is the Jacobian of the stacked bearings (eq. (5)) with colum
     d b_ij / d theta_i = hat(b_ij),
 
 with ``P(g) = I - g g^T`` and ``d_ij = 1 / |p_i - p_j|``. (The paper prints the rotation block
-as ``-R_i^T hat(pbar_ij)``, a world-frame perturbation; ``hat(b_ij) = R_i^T hat(g_ij) R_i`` is the
-same block in body coordinates.) The trivial motions are 3 translations, 1 scaling and 3
+as ``-R_i^T hat(pbar_ij)``: the block of the world-frame perturbation ``R_i <- exp(-hat(d)) R_i``,
+i.e. ``R_i^T <- R_i^T exp(hat(d))``; the usual ``R_i <- exp(hat(d)) R_i`` gives ``+R_i^T
+hat(g_ij)``. ``hat(b_ij) = R_i^T hat(g_ij) R_i`` is that block in body coordinates; the rank does
+not depend on the convention.) The trivial motions are 3 translations, 1 scaling and 3
 coordinated rotations, so a framework is infinitesimally bearing rigid iff the rank is ``6n - 7``
 (Michieletto, Cenedese and Franchi, CDC 2016).
 """

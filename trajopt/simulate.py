@@ -1,7 +1,7 @@
 """The exact discrete plant and the closed-loop simulator (paper eq. (1), eq. (20); notes sec. 3).
 
 Each agent follows the body-frame kinematics ``dR/dt = R hat(omega)``, ``dp/dt = R v`` with the
-inputs held over a step of length ``eps``. The exact zero-order-hold discretisation is
+inputs held over a step of length ``eps``. The plant is
 
     R(k+1) = R(k) exp(eps hat(omega(k))),     p(k+1) = p(k) + eps R(k) v(k).
 

@@ -18,22 +18,27 @@ exact plant (at the first step: the current state held):
   inside the box because ``|sin t| <= |t|``) satisfies every constraint;
 * position dynamics, ``p_{k+1} = p_k + eps R_k v_k`` linearised in ``(R_k, v_k)``:
   ``p_{k+1} = p_k + eps (Rbar_k v_k + (X_k - Rbar_k) vbar_k)`` (exact at ``k = 0``);
-* bearing term of eq. (17) per edge (default ``bearing_model="joint"``): the Gauss-Newton model of
-  the residual ``b*_ij - X_i^T g_ij``, linear in the lifted attitude and linearised in the
-  positions, ``1/2 |b*_ij - X_i^T gbar_ij - Rbar_i^T P(gbar_ij) (p_i - p_j) / dbar_ij|^2``. Its
-  linear part in X is the paper's alignment term ``-<gbar_ij b*_ij^T, X_i>`` (eqs. (11)-(12)); its
-  cross term couples the attitude and position corrections of the same edge. It is invariant to
+* bearing term of eq. (17) per edge, by default ``bearing_model="coupled"``: the paper's alignment
+  term ``-<gbar_ij b*_ij^T, X_i>`` (eqs. (11)-(12)), linear in the lifted attitude, plus a
+  tangent-space Gauss-Newton model of the residual that couples the attitude and position
+  corrections of the same edge (tight when the positions are fixed: Lemma 1;
+  ``docs/formulation.md`` section 10.2). ``bearing_model="joint"``: the Gauss-Newton model of
+  ``b*_ij - X_i^T g_ij`` linear in X and linearised in the positions,
+  ``1/2 |b*_ij - X_i^T gbar_ij - Rbar_i^T P(gbar_ij) (p_i - p_j) / dbar_ij|^2`` (looser: lifts of
+  rank two, 0.015 from SO(3)). It is invariant to
   scaling the formation, so a collapse is never rewarded (the naive surrogate
   ``|P(g)(p_i - p_j)|^2`` is minimised by collapse). ``bearing_model="split"`` keeps the paper's
   alignment term alone for the attitude and the Gauss-Newton term for the positions at the
   nominal attitude: both then correct the same error and the loop converges far more slowly
   (measured in ``docs/formulation.md``);
 * a per-step trust region ``tr(X_k^T X_{k+1}) >= 1 + 2 cos(theta_max)`` (linearised like the
-  dynamics), ``theta_max = eps sqrt(3) omega_max`` the largest angle one bounded step can turn:
+  dynamics), ``theta_max = eps sqrt(3) omega_max`` the largest angle one bounded step can turn
+  (capped at ``TRUST_ANGLE_CAP = pi/2``; feasibility by construction holds below the cap):
   without it the chordal model lets X jump to a symmetric rotation (angle pi) at no cost in
   omega, because ``vee`` of a rotation by pi vanishes;
 * energy ``1/2 <W1 v, v> + 1/2 <W2 omega, omega>`` and the box bounds; optional terminal cost
-  ``1/2 e_H^T M e_H`` with ``M`` from the LQR Riccati solution (:mod:`trajopt.controllers.lqr`).
+  ``1/2 e_H^T M_H e_H`` with ``M_H`` the LQR cost-to-go after stage H
+  (:func:`trajopt.controllers.lqr.terminal_cost_matrix`).
 
 The problem is written once as a DPP-parametrised cvxpy problem (compiled once per scenario
 structure, re-solved with new parameter values) and solved by Clarabel: that is the readable
@@ -68,7 +73,7 @@ Array = np.ndarray
 #: solution keeps eigenvalues of order sqrt(tolerance) ~ 1e-5 on a rank-one face).
 RANK_TOL = 1e-4
 #: Safer Clarabel settings tried in turn when a solve does not end "optimal" (Clarabel's
-#: AlmostSolved, i.e. cvxpy's optimal_inaccurate: the iterate is converged to ~1e-8 but the last
+#: AlmostSolved, i.e. cvxpy's optimal_inaccurate: the iterate is converged to ~1e-7 but the last
 #: step loses dual feasibility on the rank-one face of the LMI).
 RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
     {"static_regularization_constant": 1e-7, "max_iter": 400},
@@ -87,7 +92,9 @@ ALL_PAIRS_MAX_AGENTS = 20
 #: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
 #: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
 #: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).
-SEPARATION_PENALTY = 1e2
+#: 30: on paper_rigid (d_safe 0.19-0.31) that is 100-160 per unit length, the price measured
+#: exact there; higher prices only cost the interior-point solver more retries.
+SEPARATION_PENALTY = 30.0
 #: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
 TRUST_ANGLE_CAP = np.pi / 2
 
@@ -130,6 +137,7 @@ class _Program:
     params: dict[str, Any]
     sigma: cp.Variable | None = None  # (H * pairs,) separation slacks
     e: cp.Variable | None = None  # (3m,) terminal bearing error, with terminal="lqr"
+    e_expr: Any = None  # its defining expression (-(stage-H residual))
 
 
 def nominal_rollout(
@@ -207,8 +215,11 @@ class ConvexMPC:
     horizon : int
         Number of stages H >= 1.
     terminal : {None, "lqr"}
-        Optional terminal cost ``1/2 e_H^T M e_H`` from the Riccati solution of the linearised
-        bearing-error dynamics (same as :class:`~trajopt.controllers.lqr.LQRBaseline`).
+        Optional terminal cost ``1/2 e_H^T M_H e_H``, the cost-to-go after stage H of the
+        Riccati solution of the linearised bearing-error dynamics (the one
+        :class:`~trajopt.controllers.lqr.LQRBaseline` uses).
+    bearing_model : {"coupled", "joint", "split"}
+        The convex model of the bearing term (module docstring; ``docs/formulation.md`` 10.2).
     coupling : {"joint", "agent"}
         ``"joint"``: one centralised program; ``"agent"``: each agent plans with its neighbours'
         positions held at their nominal values (the decentralised reading of eq. (19)).
@@ -388,18 +399,21 @@ class ConvexMPC:
                     ex = ex + K[k * m + e] @ xv[k][i]
                 res.append(r[k * m + e] - ex)
         objective = att + 0.5 * cp.sum_squares(cp.hstack(res)) + energy + sep_cost
-        evar = None
+        evar = eexpr = None
         if self.terminal == "lqr":
             # terminal cost 1/2 e_H^T M e_H with e_H = b - b* = -(stage-H residual), M = LM LM^T
             LM = cp.Parameter((3 * m, 3 * m))
             evar = cp.Variable(3 * m)
-            cons.append(evar == -res[-1] if m == 1 else evar == -cp.hstack(res[-m:]))
+            eexpr = -res[-1] if m == 1 else -cp.hstack(res[-m:])
+            cons.append(evar == eexpr)
             objective = objective + 0.5 * cp.sum_squares(LM.T @ evar)
             par["LM"] = LM
         prob = cp.Problem(cp.Minimize(objective), cons)
         if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error, not a user error
             raise RuntimeError("ConvexMPC program is not DPP")
-        return _Program(prob=prob, Z=Z, v=v, w=w, p=p, params=par, sigma=sigma, e=evar)
+        return _Program(
+            prob=prob, Z=Z, v=v, w=w, p=p, params=par, sigma=sigma, e=evar, e_expr=eexpr
+        )
 
     def _build_fast(self, s: Scenario) -> fast.FastProgram:
         theta_max = min(s.step * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
@@ -681,7 +695,13 @@ class ConvexMPC:
         for k, row in enumerate(prog.Z):
             for i, z in enumerate(row):
                 z.save_value(Zr[k, i])
+        saved_e = None
+        if prog.e is not None:  # the terminal error follows the rounded attitudes (regression)
+            saved_e = prog.e.value
+            prog.e.save_value(np.asarray(prog.e_expr.value).reshape(prog.e.shape))
         rounded = float(prog.prob.objective.value)
+        if prog.e is not None:
+            prog.e.save_value(saved_e)
         for k, row in enumerate(prog.Z):
             for i, z in enumerate(row):
                 z.save_value(saved[k][i])

@@ -215,12 +215,20 @@ def riccati(
 
 
 def terminal_cost_matrix(scenario: Scenario, positions: ArrayLike, rotations: ArrayLike) -> Array:
-    """Error-space cost-to-go ``M`` (3m, 3m) at a configuration: terminal cost ``1/2 e^T M e``.
+    """Terminal weight ``M_H`` (3m, 3m) of the MPCs at a configuration: ``1/2 e_H^T M_H e_H``.
 
-    The LQR value function of :func:`riccati` with the scenario's edges, ``W1``, ``W2`` and
-    ``step``; exact for the linearised model and ``e`` in the range of ``Bt``.
+    The horizon problem already counts the bearing cost of stage H, so the terminal cost is the
+    LQR cost-to-go of :func:`riccati` *after* that stage: ``M_H = G^T (P - Q) G`` with ``G = U^T
+    pinv(Bt)`` (``P`` includes the stage cost ``Q`` of its first state; ``P - Q = A^T P A - ...``
+    is the cost from the next state on, PSD). Then the H-stage problem plus ``M_H`` equals the
+    infinite-horizon LQR cost for the linearised model, for ``e`` in the range of ``Bt``.
     """
-    return riccati(positions, rotations, scenario.edges, scenario.W1, scenario.W2, scenario.step).M
+    sol = riccati(positions, rotations, scenario.edges, scenario.W1, scenario.W2, scenario.step)
+    BU = sol.Bt @ sol.U
+    Q = BU.T @ BU
+    G = sol.U.T @ sol.Bt_pinv
+    M = G.T @ (sol.P - 0.5 * (Q + Q.T)) @ G
+    return 0.5 * (M + M.T)
 
 
 class LQRBaseline:
