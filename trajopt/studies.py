@@ -620,22 +620,6 @@ HORIZON_RUN_COLUMNS = (
     "max rounding gap",
     "max lift rank",
 )
-HORIZON_RUN_FORMATS = (
-    None,
-    None,
-    None,
-    None,
-    None,
-    ".2e",
-    ".4g",
-    ".4g",
-    ".3g",
-    ".3g",
-    None,
-    ".2e",
-    ".2e",
-    None,
-)
 HORIZON_SUMMARY_COLUMNS = (
     "controller",
     "H",
@@ -651,6 +635,22 @@ HORIZON_SUMMARY_COLUMNS = (
     "max rounding gap",
     "max lift rank",
 )
+
+
+#: Number format of each numeric column of the horizon tables (others are shown as they are).
+HORIZON_FORMATS = {
+    "final error": ".2e",
+    "total cost": ".4g",
+    "median total cost": ".4g",
+    "energy": ".4g",
+    "median energy": ".4g",
+    "median step [ms]": ".3g",
+    "worst step [ms]": ".3g",
+    "max SO(3) distance": ".2e",
+    "max rounding gap": ".2e",
+}
+HORIZON_RUN_FORMATS = tuple(HORIZON_FORMATS.get(c) for c in HORIZON_RUN_COLUMNS)
+HORIZON_SUMMARY_FORMATS = tuple(HORIZON_FORMATS.get(c) for c in HORIZON_SUMMARY_COLUMNS)
 
 
 def _horizon_row(r: dict[str, Any]) -> list[Any]:
@@ -830,21 +830,7 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
             "caption": "Failed solves: steps whose solve did not end 'optimal', summed. Worst "
             "step: the largest over the runs.",
             "csv": "horizon_summary.csv",
-            "formats": [
-                None,
-                None,
-                None,
-                None,
-                None,
-                ".4g",
-                ".4g",
-                ".3g",
-                ".3g",
-                None,
-                ".2e",
-                ".2e",
-                None,
-            ],
+            "formats": list(HORIZON_SUMMARY_FORMATS),
             "fontsize": 6.5,
         },
         {
