@@ -183,7 +183,7 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
 
 @pytest.mark.parametrize("cls", [GreedyRelaxation, lambda: ConvexMPC(horizon=5)])
 def test_converges_on_paper_rigid(cls):
-    """Budget: greedy needs 233 steps, H = 5 about 140 (measured); allow 400."""
+    """Budget: greedy needs 218 steps, H = 5 about 91-111 (measured); allow 400."""
     tr = simulate(S.paper_rigid(0), cls(), steps=400, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
     assert tr.steps_to(1e-6) is not None and tr.steps_to(1e-6) <= 400
