@@ -308,3 +308,18 @@ def test_closed_form_method_agrees_with_eig_and_procrustes():
     RtR = np.swapaxes(cf.rotation, -1, -2) @ cf.rotation
     np.testing.assert_allclose(RtR, np.broadcast_to(np.eye(3), RtR.shape), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(cf.rotation), 1.0, atol=1e-12)
+
+
+def test_closed_form_blocks_do_not_change_the_result(monkeypatch):
+    """The closed-form path works in blocks of attitude._CHUNK matrices: a block size that does not
+    divide the batch (and one of 1) gives the same numbers as one block, to rounding (the BLAS
+    product that forms A^dagger(C) may sum in another order for another shape)."""
+    rng = np.random.default_rng(12)
+    C = rng.normal(size=(7, 11, 3, 3))
+    one = attitude.maximize_alignment(C, method="closed_form")
+    for chunk in (1, 5, 32):
+        monkeypatch.setattr(attitude, "_CHUNK", chunk)
+        res = attitude.maximize_alignment(C, method="closed_form")
+        np.testing.assert_allclose(res.eigenvalues, one.eigenvalues, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(res.rotation, one.rotation, rtol=0, atol=1e-12)
+    assert one.rotation.shape == (7, 11, 3, 3) and one.eigenvalues.shape == (7, 11, 4)

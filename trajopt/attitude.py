@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.lift import adjoint, project
+from trajopt.lift import adjoint, basis, project
 
 Array = NDArray[np.float64]
 
@@ -92,11 +92,25 @@ def _rank(eigs: Array) -> NDArray[np.int_]:
     return np.sum(eigs > RANK_TOL * np.maximum(top, 1e-300), axis=-1)
 
 
+#: Matrices per block of the closed-form path: small enough that its temporaries stay in cache
+#: (measured on 10^6 matrices: 1.28e6 solves/s with 2^15, 0.88e6 with 2^18).
+_CHUNK = 1 << 15
+
+
 def _from_eig(C: Array, closed_form: bool = False) -> tuple[Array, Array, Array]:
-    M = adjoint(C)
     if closed_form:
-        w, eta = eigh_4x4_top(M)
+        # A^dagger(C) straight into the 16-row layout: one (16, 9) @ (9, N) product with the
+        # basis of eqs. (26)-(28) (no transpose copy, already symmetric)
+        lead = C.shape[:-2]
+        Bt = basis(3).reshape(9, 16).T
+        flat = C.reshape(-1, 9)
+        w = np.empty((flat.shape[0], 4))
+        eta = np.empty((flat.shape[0], 4))
+        for k in range(0, flat.shape[0], _CHUNK):  # chunks keep the temporaries in cache
+            w[k : k + _CHUNK], eta[k : k + _CHUNK] = _eig_top_rows(Bt @ flat[k : k + _CHUNK].T)
+        w, eta = w.reshape(lead + (4,)), eta.reshape(lead + (4,))
     else:
+        M = adjoint(C)
         w, V = np.linalg.eigh(M)
         eta = V[..., :, -1]
     Z = eta[..., :, None] * eta[..., None, :]
@@ -147,7 +161,13 @@ def eigh_4x4_top(M: Array, iters: int = 10) -> tuple[Array, Array]:
     M = np.asarray(M, dtype=float)
     lead = M.shape[:-2]
     F = M.reshape(-1, 16)
-    S = np.ascontiguousarray(0.5 * (F + F[:, _TRANSPOSE16]).T)  # (16, N)
+    w, eta = _eig_top_rows(np.ascontiguousarray(0.5 * (F + F[:, _TRANSPOSE16]).T), iters)
+    return w.reshape(lead + (4,)), eta.reshape(lead + (4,))
+
+
+def _eig_top_rows(S: Array, iters: int = 10) -> tuple[Array, Array]:
+    """:func:`eigh_4x4_top` on symmetric matrices stored as 16 contiguous rows ``S (16, N)``
+    (overwritten); returns ``w (N, 4)``, ``eta (N, 4)``."""
     shift = 0.25 * (S[0] + S[5] + S[10] + S[15])
     for d in (0, 5, 10, 15):
         S[d] -= shift
@@ -195,7 +215,7 @@ def eigh_4x4_top(M: Array, iters: int = 10) -> tuple[Array, Array]:
         wb, V = np.linalg.eigh(S.T[bad].reshape(-1, 4, 4))
         w[bad] = wb
         eta[bad] = V[:, :, -1]
-    return (w + shift[:, None]).reshape(lead + (4,)), eta.reshape(lead + (4,))
+    return w + shift[:, None], eta
 
 
 _TRANSPOSE16 = np.arange(16).reshape(4, 4).T.ravel()

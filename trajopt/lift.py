@@ -100,8 +100,10 @@ def project(Z: ArrayLike) -> Array:
     Z = np.asarray(Z, dtype=float)
     if Z.ndim < 2 or Z.shape[-1] != Z.shape[-2]:
         raise ValueError(f"project expects square matrices (..., m, m), got {Z.shape}")
-    n = _n_from_lift_size(Z.shape[-1])
-    return np.einsum("ijab,...ab->...ij", basis(n), Z)
+    n, m = _n_from_lift_size(Z.shape[-1]), Z.shape[-1]
+    # one BLAS product over the batch: (N, m^2) @ (m^2, n^2), the basis flattened
+    flat = Z.reshape(-1, m * m) @ basis(n).reshape(n * n, m * m).T
+    return flat.reshape(Z.shape[:-2] + (n, n))
 
 
 def adjoint(Y: ArrayLike) -> Array:
@@ -118,7 +120,11 @@ def adjoint(Y: ArrayLike) -> Array:
     Y = np.asarray(Y, dtype=float)
     if Y.ndim < 2 or Y.shape[-1] != Y.shape[-2] or Y.shape[-1] < 2:
         raise ValueError(f"adjoint expects square matrices (..., n, n), n >= 2, got {Y.shape}")
-    return np.einsum("ijab,...ij->...ab", basis(Y.shape[-1]), Y)
+    n = Y.shape[-1]
+    B = basis(n)
+    m = B.shape[-1]
+    flat = Y.reshape(-1, n * n) @ B.reshape(n * n, m * m)
+    return flat.reshape(Y.shape[:-2] + (m, m))
 
 
 def lift_of(X: ArrayLike) -> Array:
