@@ -132,6 +132,15 @@ def test_reduced_report_has_every_section_and_number(reduced_report):
     check_report(*reduced_report)
 
 
+def test_report_keeps_study_runs_beside_it_to_resume(reduced_report):
+    """Regression: the studies ran in a temporary directory, so an interrupted report lost every
+    finished run; they are now kept in <out>/studies/<study>/runs (a rerun resumes)."""
+    out, _, _ = reduced_report  # controllers: gradient only, which only the Monte Carlo runs
+    runs = list((out / "studies" / "monte_carlo" / "runs").glob("*.json"))
+    assert len(runs) == 8  # 2 initial conditions per class, 4 classes, one method
+    assert all(json.loads(p.read_text())["spec"]["code"] for p in runs)
+
+
 def test_missing_controller_is_listed_not_dropped(reduced_report):
     out, _, _ = reduced_report
     rows = {r["controller"]: r for r in read_csv(out / "controllers_paper.csv")}
@@ -180,7 +189,7 @@ def test_failed_section_is_loud(tmp_path, monkeypatch):
 def test_study_module_fills_its_section(tmp_path, monkeypatch):
     class FakeStudies:
         @staticmethod
-        def horizon_study(cfg):
+        def horizon_study(cfg, out_dir=None):
             fig = Figure(figsize=(4, 3))
             fig.add_subplot().plot([1, 2, 3])
             return {

@@ -279,6 +279,17 @@ def test_horizon_study_structure_and_resume(tmp_path):
     assert again["summary"]["computed"] == 0 and again["summary"]["skipped"] == 2
     assert again["tables"][1]["rows"] == tables["horizon_runs.csv"]["rows"]
 
+    # a stored run computed by other library code is recomputed, never reused (regression: the
+    # report now keeps its study runs beside the PDFs, so they outlive code changes)
+    path = tmp_path / "studies" / "horizon" / "runs" / "random-rigid-4__s0__mpc__H1.json"
+    rec = json.loads(path.read_text())
+    assert rec["spec"]["code"] == studies.code_fingerprint() != ""
+    rec["spec"]["code"] = "0123456789abcdef"
+    path.write_text(json.dumps(rec))
+    third = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
+    assert third["summary"]["computed"] == 1 and third["summary"]["skipped"] == 1
+    assert json.loads(path.read_text())["spec"]["code"] == studies.code_fingerprint()
+
     doc, text = render(res, tmp_path, "horizon")
     assert doc.n_figures == 1 and doc.n_tables == 3  # settings, summary, runs
     assert "Horizon study, one row per run" in text and "Figure 1: Horizon study" in text

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -324,6 +325,26 @@ def test_resume_recomputes_only_the_missing_run(tmp_path):
     third = run_sweep(cfg, out, jobs=1, progress=False)
     assert third.computed == [] and len(third.skipped) == 4
     assert read_csv(out / "results.csv") == rows_after
+
+
+def test_resume_over_results_of_other_code_warns(tmp_path):
+    """Results stored by other trajopt code are kept (a sweep is a cache of expensive runs) but
+    never silently: resuming over them warns, naming a run and where to delete."""
+    cfg = small_config()
+    out = tmp_path / "out"
+    run_sweep(cfg, out, jobs=1, progress=False)
+    victim = out / "runs" / "paper-rigid__s1__gradient.json"
+    rec = json.loads(victim.read_text())
+    assert rec["code"] == sweep.code_fingerprint()
+    rec["code"] = "0123456789abcdef"
+    victim.write_text(json.dumps(rec))
+    with pytest.warns(UserWarning, match=r"1 stored results \(e.g. paper-rigid__s1__gradient\)"):
+        again = run_sweep(cfg, out, jobs=1, progress=False)
+    assert again.computed == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same code: no warning
+        victim.unlink()
+        run_sweep(cfg, out, jobs=1, progress=False)
 
 
 def test_changed_spec_or_corrupt_file_is_recomputed(tmp_path):

@@ -1607,14 +1607,17 @@ def section_horizon_study(pdf: Document, cfg: ReportConfig, out_dir: Path) -> di
     """The MPC horizon study: :func:`trajopt.studies.horizon_study`."""
     from trajopt import studies
 
-    return {"status": "ok", **render_study(pdf, studies.horizon_study(cfg), "horizon study")}
+    # run files beside the report (<out>/studies/horizon/runs): an interrupted report resumes
+    result = studies.horizon_study(cfg, out_dir=out_dir)
+    return {"status": "ok", **render_study(pdf, result, "horizon study")}
 
 
 def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
     """The convex-vs-IPOPT Monte Carlo: :func:`trajopt.studies.monte_carlo`."""
     from trajopt import studies
 
-    return {"status": "ok", **render_study(pdf, studies.monte_carlo(cfg), "Monte Carlo")}
+    result = studies.monte_carlo(cfg, out_dir=out_dir)
+    return {"status": "ok", **render_study(pdf, result, "Monte Carlo")}
 
 
 def section_performance(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:

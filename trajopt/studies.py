@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3, random_rotation, rotation_angle
 from trajopt.scenario import Scenario, named
+from trajopt.sweep import code_fingerprint
 
 Array = NDArray[np.float64]
 
@@ -255,6 +256,9 @@ class StudyRun:
     ic: str | None = None
     index: int | None = None
     ic_seed: int | None = None
+    #: :func:`code_fingerprint` of the library that computes the run: part of the spec (so a
+    #: stored result of other code is recomputed, never reused) but not of the file name.
+    code: str = ""
 
     @property
     def id(self) -> str:
@@ -587,6 +591,7 @@ class HorizonSettings:
                 starts=1,
                 steps=self.steps_for(h),
                 stop_tol=self.stop_tol,
+                code=code_fingerprint(),
             )
             for name, seed in self.scenarios
             for m in methods
@@ -968,6 +973,7 @@ class MonteCarloSettings:
                 ic=ic,
                 index=i,
                 ic_seed=self.seed,
+                code=code_fingerprint(),
             )
             for ic in self.classes
             for i in range(self.per_class)

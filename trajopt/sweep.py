@@ -56,6 +56,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -413,6 +414,21 @@ def load_config(path: str | Path) -> SweepConfig:
 
 
 # ---------------------------------------------------------------------- one run
+@functools.cache
+def code_fingerprint() -> str:
+    """First 16 hex digits of the SHA-256 of every ``trajopt/**/*.py`` file (path and content).
+
+    Studies put it in every run's spec, so a stored result of other library code is recomputed;
+    a sweep records it in ``sweep.json`` and warns when it resumes over results of other code.
+    """
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def build_scenario(spec: RunSpec):
     """The scenario of a spec (built-in by name and seed, or loaded from its file)."""
     from trajopt.scenario import NonRigidWarning, load, named
@@ -557,7 +573,7 @@ def execute(spec: RunSpec, out_dir: str | Path, save_trajectory: bool = False) -
         traj.save(path)
         with open(path, "rb") as f:
             os.fsync(f.fileno())
-    record = {**result, "spec": spec.to_dict()}
+    record = {**result, "spec": spec.to_dict(), "code": code_fingerprint()}
     atomic_write_text(result_path(out_dir, spec), json.dumps(record, allow_nan=False, indent=1))
     return record
 
@@ -817,6 +833,7 @@ def _run_sweep(
             if k not in ("source", "scenario_hashes")
         },
         "runs": [s.id for s in specs],
+        "code": code_fingerprint(),
     }
     atomic_write_text(out / "sweep.json", json.dumps(meta, indent=1, allow_nan=False))
 
@@ -835,6 +852,20 @@ def _run_sweep(
     todo_ids = {s.id for s in todo}
     skipped = [s.id for s in specs if s.id not in todo_ids]
     local = scheduler is None
+    other = []  # stored results computed by other library code
+    for s in specs:
+        if s.id not in todo_ids:
+            r = read_result(out, s)
+            if r is not None and r.get("code") != code_fingerprint():
+                other.append(s.id)
+    if other:
+        # kept (a sweep is a cache of expensive runs), but never silently: the user decides
+        warnings.warn(
+            f"sweep '{config.name}': {len(other)} stored results (e.g. {other[0]}) were computed "
+            f"by other trajopt code than this one ({code_fingerprint()}); delete "
+            f"{out / 'runs'} to recompute them",
+            stacklevel=3,
+        )
 
     def finished() -> int:
         return sum(read_result(out, s) is not None for s in specs)
