@@ -323,7 +323,7 @@ BAD_TOML = [
         ["positions: non-finite value at index (2, 0)"],
     ),
     ("v_max nan", lambda d: d.update(v_max=math.nan), ["v_max: must be positive, got nan"]),
-    ("steps negative", lambda d: d.update(steps=-3), ["steps: must be >= 1, got -3"]),
+    ("steps negative", lambda d: d.update(steps=-3), ["steps: must be in 1..100000000, got -3"]),
     (
         "edge out of range",
         lambda d: d["edges"].__setitem__(3, [0, 5]),
@@ -1537,3 +1537,26 @@ def test_fuzz_lie_and_lift_functions(fn, x):
             _LIE_FUNCS[fn](x)
         except ValueError as exc:
             assert str(exc)
+
+
+@pytest.mark.parametrize("key", ["step", "v_max", "omega_max", "steps", "positions", "W1"])
+def test_huge_toml_integers_are_value_errors(key):
+    """Regression: TOML integers are unbounded and a 400-digit one raised OverflowError."""
+    big = 10**400
+    base = sc.paper_rigid(0)
+    value = {
+        "positions": [[big, 0, 0]] + base.positions[1:].tolist(),
+        "W1": [[big, 0, 0], [0, 1, 0], [0, 0, 1]],
+    }.get(key, big)
+    with pytest.raises(ValueError, match=rf"^{key}: "):
+        dataclasses.replace(base, **{key: value})
+
+
+def test_huge_sweep_stop_tol_is_a_value_error(tmp_path):
+    from trajopt.sweep import config_from_dict
+
+    doc = {
+        "sweep": {"scenarios": ["paper-rigid"], "controllers": ["gradient"], "stop_tol": 10**400}
+    }
+    with pytest.raises(ValueError, match="stop_tol"):
+        config_from_dict(doc, source="s.toml", base_dir=tmp_path)

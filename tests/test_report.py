@@ -341,3 +341,44 @@ def test_save_trajectory_figures_writes_pngs(tiny_runs, tmp_path):
     ]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_interrupted_study_stops_the_report_and_keeps_the_old_pdf(tmp_path, monkeypatch):
+    """Regression: SIGINT/SIGTERM inside a study (SweepInterrupted) was caught as a failed
+    section, the next study started, and a PDF with a FAILED page replaced the previous one."""
+    import signal
+
+    from trajopt.sweep import SweepInterrupted
+
+    ran = []
+
+    def interrupted(pdf, cfg, out_dir):
+        ran.append("first")
+        raise SweepInterrupted("study interrupted by SIGTERM", 3, 8, int(signal.SIGTERM))
+
+    def later(pdf, cfg, out_dir):
+        ran.append("second")
+        return {}
+
+    old = tmp_path / "comparison.pdf"
+    old.write_bytes(b"previous report")
+    sections = [report.Section("A", interrupted), report.Section("B", later)]
+    monkeypatch.setattr(report, "DOCUMENTS", [("comparison.pdf", "T", sections)])
+    with pytest.raises(SweepInterrupted):
+        report.build(tmp_path, quick=True, progress=False)
+    assert ran == ["first"]
+    assert old.read_bytes() == b"previous report"
+    assert not (tmp_path / "report-summary.json").exists()
+
+
+def test_cli_report_with_a_failed_section_prints_one_line(tmp_path, monkeypatch, capsys):
+    from trajopt import cli
+
+    def broken(pdf, cfg, out_dir):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setattr(report, "DOCUMENTS", [("t.pdf", "T", [report.Section("A", broken)])])
+    rc = cli.main(["report", "--quick", "--out", str(tmp_path), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and err[0].startswith("error: report sections failed")
+    assert (tmp_path / "t.pdf").is_file()  # written, with the failed page

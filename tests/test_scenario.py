@@ -161,7 +161,7 @@ def test_invalid_item_is_named(what, key, change, pattern):
         ("step", "0.1", r"step: expected a number"),
         ("v_max", 0.0, r"v_max: must be positive"),
         ("omega_max", -1.0, r"omega_max: must be positive"),
-        ("steps", 0, r"steps: must be >= 1"),
+        ("steps", 0, r"steps: must be in 1\.\.100000000"),
         ("steps", 2.5, r"steps: expected an integer"),
         ("W1", np.diag([1.0, -1.0, 1.0]), r"W1: weight matrix is not positive definite"),
         ("W2", np.zeros((3, 3)), r"W2: weight matrix is not positive definite"),

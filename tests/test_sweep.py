@@ -347,6 +347,38 @@ def test_resume_over_results_of_other_code_warns(tmp_path):
         run_sweep(cfg, out, jobs=1, progress=False)
 
 
+def test_user_temp_files_are_not_deleted_and_no_stale_table_is_left(tmp_path):
+    """Regression: a sweep deleted every *.tmp / *.tmp.npz in its output directory (with
+    `--out .`, the user's own files), and an interrupted resumed sweep left the previous
+    configuration's results.csv beside the new sweep.json."""
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = [out / "draft.tmp", out / "data.tmp.npz", out / ".notes.tmp"]
+    for p in mine:
+        p.write_text("mine")
+    (out / ".sweep.json.abc123.tmp").write_text("{")  # a killed writer's temp file: ours
+    cfg = small_config()
+    run_sweep(cfg, out, jobs=1, progress=False)
+    assert all(p.read_text() == "mine" for p in mine)
+    assert not (out / ".sweep.json.abc123.tmp").exists()
+    assert (out / "results.csv").is_file()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    (out / "runs" / f"{cfg.specs()[0].id}.json").unlink()
+    import trajopt.sweep as sw
+
+    orig = sw.execute
+    sw.execute = interrupted
+    try:
+        with pytest.raises(sweep.SweepInterrupted):
+            run_sweep(cfg, out, jobs=1, progress=False)
+    finally:
+        sw.execute = orig
+    assert not (out / "results.csv").exists()
+
+
 def test_changed_spec_or_corrupt_file_is_recomputed(tmp_path):
     out = tmp_path / "out"
     run_sweep(small_config(), out, progress=False)

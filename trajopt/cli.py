@@ -464,7 +464,11 @@ def cmd_report(args: argparse.Namespace) -> int:
             raise
         print("error: the report module (trajopt.report) is not available", file=sys.stderr)
         return EXIT_FAILURE
-    paths = report.build(args.out, args.quick, progress=_progress(args))
+    try:
+        paths = report.build(args.out, args.quick, progress=_progress(args))
+    except report.ReportError as exc:  # every file was written; the failed pages say why
+        print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+        return EXIT_FAILURE
     for path in paths:
         print(f"wrote {path}")
     return 0

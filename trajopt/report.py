@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 import trajopt
 from trajopt.jsonio import write_json
+from trajopt.sweep import SweepInterrupted
 
 Array = NDArray[np.float64]
 
@@ -1800,6 +1801,10 @@ def _run_sections(
         try:
             res = sec.run(doc, cfg, out_dir) or {}
             status = "ok" if _get(res, "status", "ok") == "ok" else str(res["status"])
+        except SweepInterrupted:
+            # Ctrl-C / SIGTERM inside a study: stop the whole report (no PDF is written over
+            # the previous one); the study's finished runs are on disk and a rerun resumes
+            raise
         except Exception as exc:
             doc.error(sec.title, exc)
             res = {"error": f"{type(exc).__name__}: {exc}"}

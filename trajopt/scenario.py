@@ -41,6 +41,10 @@ class ScenarioError(ValueError):
     """Invalid scenario data; the message names the item at fault."""
 
 
+#: Largest step budget a scenario accepts (a run of that length stores ~10^9 numbers per agent).
+MAX_STEPS = 10**8
+
+
 class NonRigidWarning(UserWarning):
     """The desired formation is not infinitesimally bearing rigid: the target is not unique."""
 
@@ -48,7 +52,7 @@ class NonRigidWarning(UserWarning):
 def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
     try:
         a = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: a 400-digit integer
         raise ScenarioError(f"{name}: expected numbers of shape {_fmt(shape)} ({exc})") from None
     if a.ndim != len(shape) or any(
         s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
@@ -232,13 +236,17 @@ class Scenario:
             val = getattr(self, key)
             if isinstance(val, bool) or not isinstance(val, int | float | np.floating | np.integer):
                 raise ScenarioError(f"{key}: expected a number, got {type(val).__name__}")
+            try:
+                val = float(val)
+            except OverflowError:
+                raise ScenarioError(f"{key}: {str(val)[:12]}... is too large for a float") from None
             if math.isnan(val) or val <= 0 or (key == "step" and not math.isfinite(val)):
                 raise ScenarioError(f"{key}: must be positive, got {val}")
             put(self, key, float(val))
         if isinstance(self.steps, bool) or not isinstance(self.steps, int | np.integer):
             raise ScenarioError(f"steps: expected an integer, got {type(self.steps).__name__}")
-        if self.steps < 1:
-            raise ScenarioError(f"steps: must be >= 1, got {self.steps}")
+        if not 1 <= self.steps <= MAX_STEPS:
+            raise ScenarioError(f"steps: must be in 1..{MAX_STEPS}, got {str(self.steps)[:20]}")
         put(self, "steps", int(self.steps))
         for key in ("W1", "W2"):
             W = _array(key, getattr(self, key), (3, 3))

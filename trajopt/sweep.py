@@ -352,6 +352,10 @@ def config_from_dict(
             raise ValueError(
                 f"{where}: key 'stop_tol' must be a number, got {_type_name(stop_tol)}"
             )
+        try:
+            stop_tol = float(stop_tol)
+        except OverflowError:
+            raise ValueError(f"{where}: key 'stop_tol' is too large for a float") from None
         if not (math.isfinite(stop_tol) and stop_tol >= 0):
             raise ValueError(f"{where}: key 'stop_tol' must be finite and >= 0, got {stop_tol}")
         stop_tol = float(stop_tol)
@@ -525,17 +529,29 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- files
+def _is_our_temp_file(sub: str, name: str) -> bool:
+    """Whether ``name`` in ``sub`` is a temp file this module's writers create: ``.NAME.*.tmp``
+    of :func:`trajopt.jsonio.atomic_write_text` (in the output directory itself only for its own
+    ``sweep.json`` and ``results.csv``), ``ID.npz.tmp.npz`` of ``Trajectory.save``. A user's own
+    ``*.tmp`` files are never touched (regression: ``--out .`` deleted them)."""
+    ours = name.startswith(".") and name.endswith(TMP_SUFFIX)
+    if sub == ".":
+        return ours and name.startswith((".sweep.json.", ".results.csv."))
+    if sub == "trajectories":
+        return ours or name.endswith(".npz.tmp.npz")
+    return ours
+
+
 def remove_stale_temp_files(out_dir: str | Path) -> int:
-    """Delete temp files left in ``runs/`` and ``trajectories/`` by a killed process."""
+    """Delete temp files left in ``runs/``, ``trajectories/`` and the output directory by a killed
+    process (only the ones this module writes, :func:`_is_our_temp_file`)."""
     count = 0
     for sub in ("runs", "trajectories", "."):
         d = Path(out_dir) / sub
         if not d.is_dir():
             continue
         for entry in os.scandir(d):
-            if entry.is_file() and (
-                entry.name.endswith(TMP_SUFFIX) or entry.name.endswith(".tmp.npz")
-            ):
+            if entry.is_file() and _is_our_temp_file(sub, entry.name):
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(entry.path)
                     count += 1
@@ -824,6 +840,10 @@ def _run_sweep(
 
     remove_stale_temp_files(out)
     specs = config.specs()
+    # the results table describes one finished sweep: an old one must not stand beside the new
+    # configuration while this run is incomplete (it is rewritten at the end)
+    with contextlib.suppress(FileNotFoundError):
+        (out / "results.csv").unlink()
     meta = {
         "name": config.name,
         "source": config.source,
