@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from trajopt import scenario as sc
@@ -370,3 +372,21 @@ def test_paper_rigid_does_not_warn_and_contains_paper_edges():
 def test_random_rigid_rejects_small_n():
     with pytest.raises(sc.ScenarioError, match=r"n must be an integer >= 3"):
         sc.random_rigid(2, 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=30))
+def test_any_name_round_trips_through_toml(tmp_path_factory, name):
+    """Regression: names with control characters (a newline, \\x07, DEL) were written raw and
+    the file could not be read back."""
+    path = tmp_path_factory.mktemp("names") / "s.toml"
+    s = dataclasses.replace(sc.paper_rigid(0), name=name)
+    s.save(path)
+    assert sc.load(path).name == name
+
+
+@pytest.mark.parametrize("n", ["2", "201", "99999999999999999999999"])
+def test_random_rigid_name_out_of_range_names_the_scenario(n):
+    """Regression: random-rigid-<huge> gave 'Maximum allowed dimension exceeded'."""
+    with pytest.raises(sc.ScenarioError, match=rf"^scenario 'random-rigid-{n}': N must be in"):
+        sc.named(f"random-rigid-{n}")

@@ -410,3 +410,17 @@ def test_interrupted_study_keeps_finished_runs_and_resumes(tmp_path):
     _, computed, skipped = run_tasks(runs, tmp_path, compute_run, progress=False)
     assert sorted(skipped) == sorted(calls) and len(computed) == 2
     assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
+
+
+def test_horizon_findings_count_runs_that_raised():
+    """Regression: the sentences counted only completed runs ("2/2 reached") while the table
+    said 2/3; a run that raised is one that did not reach 1e-6."""
+    settings = studies.HorizonSettings.make(tiny_cfg(), horizons=(1,))
+    ok = {"controller": "mpc", "horizon": 1, "status": "ok", "median_step_s": 0.01}
+    records = [
+        {**ok, "steps_to_1e-6": 30},
+        {**ok, "steps_to_1e-6": 40},
+        {"controller": "mpc", "horizon": 1, "status": "error: ValueError: boom"},
+    ]
+    text = " ".join(studies._horizon_findings(records, settings, ["mpc"]))
+    assert "H=1: 2/3 reached 1e-6 (1 raised) (median 35 steps)" in text

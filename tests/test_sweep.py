@@ -294,6 +294,31 @@ def test_failing_controller_is_a_result_not_a_crash(tmp_path, monkeypatch):
     assert again.computed == ["paper-rigid__s0__lqr"]
 
 
+def test_run_whose_steps_fail_is_listed(tmp_path, monkeypatch):
+    """A controller that raises in step() does not stop the run (the simulator records each step
+    and applies zero input), so the run is "ok" with failures counted; it is listed by
+    with_failed_steps (regression: the command line said "0 failed" with no warning)."""
+    import trajopt.controllers as ctrl
+
+    real = ctrl.make_controller
+
+    class Raises(BearingGradient):
+        def step(self, state):
+            raise RuntimeError("step exploded")
+
+    def flaky(name, horizon=None, **kw):
+        return Raises() if name == "lqr" else real(name, horizon, **kw)
+
+    monkeypatch.setattr(ctrl, "make_controller", flaky)
+    cfg = small_config(scenarios=["paper-rigid"], seeds=[0], controllers=["gradient", "lqr"])
+    res = run_sweep(cfg, tmp_path, progress=False)
+    by_id = {r["id"]: r for r in res.results}
+    bad = by_id["paper-rigid__s0__lqr"]
+    assert bad["status"] == "ok" and bad["failures"] == bad["steps_run"] > 0
+    assert "error: RuntimeError" in bad["status_counts"]
+    assert res.failed == [] and res.with_failed_steps == ["paper-rigid__s0__lqr"]
+
+
 def test_resume_recomputes_only_the_missing_run(tmp_path):
     cfg = small_config()
     out = tmp_path / "out"

@@ -432,6 +432,7 @@ def run(
     started = time.perf_counter()
     out: dict[str, Any] = {
         "level": level,
+        "code": _code(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
         "machine_before": machine_info(),
         "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
@@ -547,6 +548,12 @@ def write_json(res: dict[str, Any], path: str | Path) -> Path:
     return _write(path, res, indent=1, nonfinite="none")
 
 
+def _code() -> str:
+    from trajopt.sweep import code_fingerprint
+
+    return code_fingerprint()
+
+
 # ------------------------------------------------------------------------------ report section
 def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     """The performance page of ``comparison.pdf`` (registered in ``trajopt.report``).
@@ -559,18 +566,32 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     from trajopt.report import Table
 
     path = Path(out_dir) / "bench.json"
+    stale = ""
+    res = None
     if path.exists():
-        res = json.loads(path.read_text())
+        try:
+            res = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            stale = f"{path.name} was not readable ({type(exc).__name__}) and is not used. "
+        else:
+            if res.get("code") != _code():
+                # measured with other library code or solver versions: not this code's speed
+                stale = (
+                    f"{path.name} (written {res.get('date', '?')}) was measured with other "
+                    "trajopt code or solver versions and is not used. "
+                )
+                res = None
+    if res is not None:
         source = (
             f"Numbers from {path.name}, written by 'trajopt bench' (level {res['level']}) on "
-            f"{res['date']}."
+            f"{res['date']} with this code (fingerprint {res['code']})."
         )
     else:
         level = "report" if cfg.quick else "quick"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = run(level, mpc="mpc" in cfg.controllers, ipopt="ipopt" in cfg.controllers)
-        source = (
+        source = stale + (
             f"Numbers measured while this report was built (benchmark level '{level}'; "
             "'trajopt bench' runs the full one and writes bench.json, which this page then uses)."
         )

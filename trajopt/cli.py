@@ -453,6 +453,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             "--retry-failed recomputes them)",
             stacklevel=1,
         )
+    partial = res.with_failed_steps
+    if partial:
+        warnings.warn(
+            f"{len(partial)} of {total} runs completed with failed steps (e.g. {partial[0]}: "
+            f"{by_id[partial[0]].get('failures')} steps; see the failures and status_counts "
+            "columns)",
+            stacklevel=1,
+        )
     return 0
 
 

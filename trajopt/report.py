@@ -55,7 +55,7 @@ from matplotlib.figure import Figure, SubFigure
 from numpy.typing import NDArray
 
 import trajopt
-from trajopt.jsonio import write_json
+from trajopt.jsonio import atomic_write_text, write_json
 from trajopt.sweep import SweepInterrupted
 
 Array = NDArray[np.float64]
@@ -180,15 +180,13 @@ def _raw(v: Any) -> Any:
 
 
 def write_csv(path: Path, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    """Write one CSV file (header + rows) atomically."""
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(list(columns))
-        for row in rows:
-            w.writerow([_raw(v) for v in row])
-    tmp.replace(path)
-    return path
+    """Write one CSV file (header + rows) atomically (:func:`trajopt.jsonio.atomic_write_text`)."""
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(list(columns))
+    for row in rows:
+        w.writerow([_raw(v) for v in row])
+    return atomic_write_text(path, buf.getvalue())
 
 
 @dataclass
@@ -596,19 +594,23 @@ class Document:
         figs = [first] + [p.fig for p in self.pages]
         total = len(figs)
         tmp = path.with_name(path.name + ".tmp.pdf")
-        with rc_context({"pdf.fonttype": 42}), PdfPages(tmp, metadata=metadata) as pdf:
-            for k, fig in enumerate(figs, start=1):
-                fig.text(
-                    0.5,
-                    0.35 / PAGE_H,
-                    f"trajopt {trajopt.__version__} - {self.title} - page {k} of {total}",
-                    ha="center",
-                    fontsize=7,
-                    color="0.4",
-                    family=FONT_FAMILY,
-                )
-                pdf.savefig(fig)
-        tmp.replace(path)
+        try:
+            with rc_context({"pdf.fonttype": 42}), PdfPages(tmp, metadata=metadata) as pdf:
+                for k, fig in enumerate(figs, start=1):
+                    fig.text(
+                        0.5,
+                        0.35 / PAGE_H,
+                        f"trajopt {trajopt.__version__} - {self.title} - page {k} of {total}",
+                        ha="center",
+                        fontsize=7,
+                        color="0.4",
+                        family=FONT_FAMILY,
+                    )
+                    pdf.savefig(fig)
+            tmp.replace(path)
+        except BaseException:  # never leave a half-written PDF beside the old one
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
 
@@ -1604,13 +1606,20 @@ def render_study(pdf: Document, result: Any, name: str) -> dict:
     return dict(summary)
 
 
+def _study_status(summary: dict) -> dict:
+    """A study section's result: status ``"ok"``, or ``"ok (K runs raised)"`` so that the title
+    page's contents never call a study with failed runs plainly ok."""
+    n = int(summary.get("failed_runs") or 0)
+    return {"status": "ok" if n == 0 else f"ok ({n} runs raised)", **summary}
+
+
 def section_horizon_study(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
     """The MPC horizon study: :func:`trajopt.studies.horizon_study`."""
     from trajopt import studies
 
     # run files beside the report (<out>/studies/horizon/runs): an interrupted report resumes
     result = studies.horizon_study(cfg, out_dir=out_dir)
-    return {"status": "ok", **render_study(pdf, result, "horizon study")}
+    return _study_status(render_study(pdf, result, "horizon study"))
 
 
 def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
@@ -1618,7 +1627,7 @@ def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict
     from trajopt import studies
 
     result = studies.monte_carlo(cfg, out_dir=out_dir)
-    return {"status": "ok", **render_study(pdf, result, "Monte Carlo")}
+    return _study_status(render_study(pdf, result, "Monte Carlo"))
 
 
 def section_performance(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:

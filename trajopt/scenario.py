@@ -12,6 +12,7 @@ paper does.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import warnings
@@ -326,9 +327,9 @@ class Scenario:
 
     def save(self, path: str | Path) -> Path:
         """Write the scenario as TOML (floats printed with ``repr``: the round trip is exact)."""
-        path = Path(path)
-        path.write_text(dumps_toml(self.to_dict()))
-        return path
+        from trajopt.jsonio import atomic_write_text
+
+        return atomic_write_text(Path(path), dumps_toml(self.to_dict()))
 
 
 # ---------------------------------------------------------------------- TOML I/O
@@ -344,7 +345,9 @@ def _toml_value(v: Any) -> str:
             return "nan"
         return repr(v)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # a TOML basic string: JSON's escapes are valid TOML escapes (control characters as
+        # \uXXXX); DEL, which JSON leaves alone, is not allowed raw in TOML
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
@@ -436,7 +439,7 @@ def load(path: str | Path) -> Scenario:
     """Load a scenario from a TOML file; every problem is a :class:`ScenarioError` naming it."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -630,6 +633,10 @@ def random_rigid(
 BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}
 
 
+#: Largest team of the built-in ``random-rigid-N`` names (its dense rigidity test is O(n^3)).
+RANDOM_RIGID_MAX_AGENTS = 200
+
+
 def named(name: str, seed: int = 0) -> Scenario:
     """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``)."""
     if name in BUILTINS:
@@ -639,6 +646,12 @@ def named(name: str, seed: int = 0) -> Scenario:
             n = int(name.removeprefix("random-rigid-"))
         except ValueError:
             raise ScenarioError(f"unknown scenario '{name}'") from None
+        if not 3 <= n <= RANDOM_RIGID_MAX_AGENTS:
+            # random_rigid's dense rigidity test grows like n^3 (10 minutes at n = 300)
+            raise ScenarioError(
+                f"scenario '{name}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger teams "
+                "use trajopt.scenario.sparse_rigid)"
+            )
         return random_rigid(n, seed)
     raise ScenarioError(
         f"unknown scenario '{name}' (choose paper, paper-rigid, random-rigid-N or a .toml file)"

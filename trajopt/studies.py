@@ -825,7 +825,7 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
             f"{len(failed)} runs raised: "
             + "; ".join(f"{r['id']}: {r['status']}" for r in failed[:5])
         )
-    text += _horizon_findings(ok, settings, methods)
+    text += _horizon_findings(records, settings, methods)
     summary_rows = _horizon_summary(records, methods, settings.horizons)
     tables = [
         {
@@ -888,20 +888,28 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
     }
 
 
-def _horizon_findings(ok: list[dict[str, Any]], settings: HorizonSettings, methods) -> list[str]:
+def _horizon_findings(
+    records: list[dict[str, Any]], settings: HorizonSettings, methods
+) -> list[str]:
+    """The measured sentences; every run counts in the denominators, a run that raised as one
+    that did not reach 1e-6 (regression: only the runs that completed were counted)."""
+    ok = _ok(records)
     out = []
     for m in methods:
-        rs = [r for r in ok if r["controller"] == m]
+        rs = [r for r in records if r["controller"] == m]
         if not rs:
             continue
         parts = []
         for h in settings.horizons:
             hr = [r for r in rs if r["horizon"] == h]
-            st = _median(r.get("steps_to_1e-6") for r in hr)
-            ms = _ms(_median(r.get("median_step_s") for r in hr))
-            reached = sum(r.get("steps_to_1e-6") is not None for r in hr)
+            fine = [r for r in hr if r.get("status") == "ok"]
+            st = _median(r.get("steps_to_1e-6") for r in fine)
+            ms = _ms(_median(r.get("median_step_s") for r in fine))
+            reached = sum(r.get("steps_to_1e-6") is not None for r in fine)
+            raised = len(hr) - len(fine)
             parts.append(
                 f"H={h}: {reached}/{len(hr)} reached 1e-6"
+                + (f" ({raised} raised)" if raised else "")
                 + (f" (median {st:.0f} steps)" if st is not None else "")
                 + (f", {ms:.0f} ms/step" if ms is not None else "")
             )

@@ -29,8 +29,12 @@ Output directory::
 
 Resume: running the same sweep again removes stale temp files, skips every run whose result file
 exists and holds the same spec (a changed ``steps``, ``stop_tol`` or scenario file is recomputed)
-and computes only what is missing. A run whose controller raises is recorded as a failed result
-(``status = "error: ..."``) and is not retried unless ``retry_failed`` is set.
+and computes only what is missing. A run that cannot be set up (its scenario or controller raises)
+is recorded as a failed result (``status = "error: ..."``) and is not retried unless
+``retry_failed`` is set. A run that completes with failed steps (a solve that did not end
+"optimal", a controller that raised in ``step``: the simulator records the step and goes on) has
+``status = "ok"`` with the count in ``failures`` and the words in ``status_counts``;
+:attr:`SweepResult.with_failed_steps` lists such runs and the command line warns about them.
 
 Interruption: SIGINT or SIGTERM of the parent stops submitting, kills the local workers (the runs
 they were computing are lost, never half-written), removes temp files and raises
@@ -420,7 +424,9 @@ def load_config(path: str | Path) -> SweepConfig:
 # ---------------------------------------------------------------------- one run
 @functools.cache
 def code_fingerprint() -> str:
-    """First 16 hex digits of the SHA-256 of every ``trajopt/**/*.py`` file (path and content).
+    """First 16 hex digits of the SHA-256 of every ``trajopt/**/*.py`` file (path and content)
+    and of the versions of the numerical stack (numpy, scipy, cvxpy, clarabel, casadi, control):
+    a solver upgrade changes results too.
 
     Studies put it in every run's spec, so a stored result of other library code is recomputed;
     a sweep records it in ``sweep.json`` and warns when it resumes over results of other code.
@@ -430,6 +436,13 @@ def code_fingerprint() -> str:
     for f in sorted(root.rglob("*.py")):
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
+    from importlib import metadata
+
+    for pkg in ("numpy", "scipy", "cvxpy", "clarabel", "casadi", "control"):
+        try:
+            h.update(f"{pkg}=={metadata.version(pkg)}".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{pkg} missing".encode())
     return h.hexdigest()[:16]
 
 
@@ -618,6 +631,15 @@ class SweepResult:
     computed: list[str]
     skipped: list[str]
     failed: list[str]
+
+    @property
+    def with_failed_steps(self) -> list[str]:
+        """Ids of completed runs with at least one failed step (``failures > 0``)."""
+        return [
+            r["id"]
+            for r in self.results
+            if r.get("status") == "ok" and int(r.get("failures") or 0) > 0
+        ]
 
 
 class _SignalGuard:
