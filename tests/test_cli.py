@@ -337,6 +337,7 @@ def test_bench_prints_table_and_writes_json(tmp_path, capsys, monkeypatch):
     rc, out, err = call(capsys, "bench", "--quick", "--json", str(out_json), "--no-progress")
     assert rc == 0, err
     assert "MPC step, 7 agents, H = 2" in out and "fitted exponent" in out and "load average" in out
+    assert "steps not 'optimal' (timed all the same): fast 0, cvxpy 0, ipopt 0" in out
     res = json.loads(out_json.read_text())
     m = res["mpc_step"]
     for key in ("agents", "horizon", "fast_median_s", "cvxpy_median_s", "ipopt_median_s",

@@ -584,3 +584,17 @@ def test_two_sweeps_never_share_an_output_directory(tmp_path):
         with pytest.raises(SweepError, match="another sweep is running"):
             run_sweep(small_config(), tmp_path, progress=False)
     assert run_sweep(small_config(), tmp_path, progress=False).computed == []
+
+
+def test_scenario_file_edited_during_a_sweep_is_not_run_under_the_old_hash(tmp_path):
+    """Regression: a run loaded the file as it is now while its spec held the hash taken when
+    the configuration was read; it now refuses (a recorded failed run) instead."""
+    path = tmp_path / "s.toml"
+    paper_rigid(0).save(path)
+    doc = {"sweep": {"scenarios": [str(path)], "controllers": ["gradient"], "steps": 2}}
+    cfg = sweep.config_from_dict(doc, source="c.toml", base_dir=tmp_path)
+    spec = cfg.specs()[0]
+    assert sweep.build_scenario(spec).n == 7
+    paper_rigid(1).save(path)  # edited after the configuration was read
+    with pytest.raises(ValueError, match="changed since the sweep was configured"):
+        sweep.build_scenario(spec)

@@ -475,6 +475,13 @@ def _s(x: float | None, unit: str = "s") -> str:
     return f"{x:.3g}"
 
 
+def _not_optimal(m: dict[str, Any]) -> str:
+    """Counts of timed steps whose solve did not end "optimal", per method."""
+    keys = (("fast", "fast_not_optimal"), ("cvxpy", "cvxpy_not_optimal"))
+    keys += (("ipopt", "ipopt_not_optimal"),)
+    return ", ".join(f"{name} {m[k]}" for name, k in keys if m.get(k) is not None)
+
+
 def format_table(res: dict[str, Any]) -> str:
     """The human-readable summary printed by ``trajopt bench``."""
     m = res["mpc_step"]
@@ -501,6 +508,7 @@ def format_table(res: dict[str, Any]) -> str:
             f"(target >= {TARGETS['speedup_vs_ipopt']:g}x)",
             f"  objective rel. diff fast/cvxpy  max {_s(m['objective_rel_diff'], '')}, "
             f"first inputs max diff {_s(m['first_input_diff_max'], '')}",
+            f"  steps not 'optimal' (timed all the same): {_not_optimal(m)}",
             "",
         ]
     lines += [
@@ -630,7 +638,8 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
                     f"{TARGETS['speedup_vs_ipopt']:g}x faster than IPOPT. Largest relative "
                     f"objective difference fast/cvxpy {_s(m['objective_rel_diff'], '')}, "
                     f"largest first-input difference {_s(m['first_input_diff_max'], '')} "
-                    "(within the solvers' tolerance; see tests/test_fast.py)."
+                    "(within the solvers' tolerance; see tests/test_fast.py). Timed steps whose "
+                    f"solve did not end 'optimal': {_not_optimal(m)}."
                 ),
                 csv="performance_mpc_step.csv",
             )

@@ -454,6 +454,14 @@ def build_scenario(spec: RunSpec):
         # recorded as the "rigid" column (the command line warns once, when the config is read)
         warnings.simplefilter("ignore", NonRigidWarning)
         if spec.scenario_sha256 is not None or is_scenario_file(spec.scenario):
+            if spec.scenario_sha256 is not None:
+                now = hashlib.sha256(Path(spec.scenario).read_bytes()).hexdigest()
+                if now != spec.scenario_sha256:
+                    # the run's spec (and its result file) would name the old contents
+                    raise ValueError(
+                        f"scenario file {spec.scenario} changed since the sweep was configured "
+                        "(its SHA-256 differs); run the sweep again to pick up the new file"
+                    )
             return load(spec.scenario)
         return named(spec.scenario, 0 if spec.seed is None else spec.seed)
 
