@@ -78,6 +78,8 @@ class RiccatiSolution:
     Bt : (3m, 6n) body-frame rigidity matrix.
     K_full : (6n, 6n) ``K U^T``: ``u = -K_full delta x``.
     M : (3m, 3m) cost-to-go in error space: ``V(e) = 1/2 e^T M e`` for ``e`` in range(Bt).
+    M_terminal : (3m, 3m) the cost-to-go after the stage of ``e``, ``G^T (P - Q) G``: the MPCs'
+        terminal weight (:func:`terminal_cost_matrix`).
     Bt_pinv : (6n, 3m) pseudo-inverse of ``Bt`` at the rank ``r``.
     singular_values : all singular values of ``Bt``, descending.
     rank : ``r``.
@@ -92,6 +94,7 @@ class RiccatiSolution:
     Bt: Array
     K_full: Array
     M: Array
+    M_terminal: Array
     Bt_pinv: Array
     singular_values: Array
     rank: int
@@ -197,6 +200,9 @@ def riccati(
     G = U.T @ Bt_pinv  # maps e to z
     M = G.T @ P @ G
     M = 0.5 * (M + M.T)
+    # P includes the stage cost Q of its first state; P - Q is the cost from the next one on
+    M_terminal = G.T @ (P - Q) @ G
+    M_terminal = 0.5 * (M_terminal + M_terminal.T)
     radius = float(np.max(np.abs(np.linalg.eigvals(A - Bz @ K))))
     return RiccatiSolution(
         K=K,
@@ -205,6 +211,7 @@ def riccati(
         Bt=Bt,
         K_full=K @ U.T,
         M=M,
+        M_terminal=M_terminal,
         Bt_pinv=Bt_pinv,
         singular_values=s,
         rank=r,
@@ -223,12 +230,9 @@ def terminal_cost_matrix(scenario: Scenario, positions: ArrayLike, rotations: Ar
     is the cost from the next state on, PSD). Then the H-stage problem plus ``M_H`` equals the
     infinite-horizon LQR cost for the linearised model, for ``e`` in the range of ``Bt``.
     """
-    sol = riccati(positions, rotations, scenario.edges, scenario.W1, scenario.W2, scenario.step)
-    BU = sol.Bt @ sol.U
-    Q = BU.T @ BU
-    G = sol.U.T @ sol.Bt_pinv
-    M = G.T @ (sol.P - 0.5 * (Q + Q.T)) @ G
-    return 0.5 * (M + M.T)
+    return riccati(
+        positions, rotations, scenario.edges, scenario.W1, scenario.W2, scenario.step
+    ).M_terminal
 
 
 class LQRBaseline:
