@@ -193,9 +193,10 @@ class Trajectory:
         )
 
 
-def _recordable(exc: BaseException) -> bool:
-    """Whether a controller's exception is a failed step: any ``Exception``, and a Rust panic
-    inside a solver (pyo3 raises it as ``PanicException``, a ``BaseException``)."""
+def recordable_error(exc: BaseException) -> bool:
+    """Whether an exception from a controller or its solver is a failure to record (the run goes
+    on): any ``Exception``, and a Rust panic inside a solver (pyo3 raises it as
+    ``PanicException``, a ``BaseException``); not ``KeyboardInterrupt`` or ``SystemExit``."""
     return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
 
 
@@ -275,7 +276,7 @@ def simulate(
             if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
                 status, v, w = "nonfinite_input", np.zeros((n, 3)), np.zeros((n, 3))
         except BaseException as exc:  # a failed step is recorded, the run goes on with zero input
-            if not _recordable(exc):
+            if not recordable_error(exc):
                 raise  # KeyboardInterrupt, SystemExit: whoever stops the run means it
             status = f"error: {type(exc).__name__}"
             info = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}

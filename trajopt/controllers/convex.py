@@ -65,7 +65,7 @@ from trajopt.formation import relative_directions
 from trajopt.lie import hat, vee
 from trajopt.lift import basis, lift_of, project
 from trajopt.scenario import Scenario
-from trajopt.simulate import State, plant_step
+from trajopt.simulate import State, plant_step, recordable_error
 
 Array = np.ndarray
 
@@ -153,8 +153,12 @@ def nominal_rollout(
     return P, R
 
 
-#: ``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec); one implementation.
-_vee_of_rt = fast.vee_of_rt
+def _cos_floor(s: Scenario) -> float:
+    """Right-hand side ``1 + 2 cos(theta_max)`` of the per-step trust region on
+    ``tr(X_k^T X_{k+1})``, ``theta_max = eps sqrt(3) omega_max`` capped at ``TRUST_ANGLE_CAP``
+    (both backends)."""
+    theta_max = min(s.step * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
+    return 1.0 + 2.0 * float(np.cos(theta_max))
 
 
 def bearing_model_data(
@@ -199,7 +203,7 @@ def bearing_model_data(
         r = np.broadcast_to(desired, g.shape).copy()
         lin = np.zeros_like(lin)
     elif model == "coupled":
-        K = np.einsum("keab,kebc->keac", hat(bbar), _vee_of_rt(Ri))
+        K = np.einsum("keab,kebc->keac", hat(bbar), fast.vee_of_rt(Ri))
         corr = np.einsum("keca,kec->kea", K, r)  # K^T rbar: the duplicated gradient
         np.add.at(lin, (slice(None), edges[:, 0]), corr)
     elif model != "split":
@@ -325,8 +329,7 @@ class ConvexMPC:
         lin, J, K, r = par["lin"], par["J"], par["K"], par["r"]
         cons = [cp.trace(Z[k][i]) == 1 for k in range(H) for i in range(n)]
         # largest rotation angle of one step allowed by the box: eps * sqrt(3) * omega_max
-        theta_max = min(eps * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
-        cos_floor = 1.0 + 2.0 * np.cos(theta_max)
+        cos_floor = _cos_floor(s)
         for k in range(H):
             for i in range(n):
                 sl = slice(3 * i, 3 * i + 3)
@@ -416,7 +419,6 @@ class ConvexMPC:
         )
 
     def _build_fast(self, s: Scenario) -> fast.FastProgram:
-        theta_max = min(s.step * np.sqrt(3.0) * s.omega_max, TRUST_ANGLE_CAP)
         return fast.FastProgram(
             n=s.n,
             edges=s.edges,
@@ -427,7 +429,7 @@ class ConvexMPC:
             W2=s.W2,
             v_max=s.v_max,
             omega_max=s.omega_max,
-            cos_floor=1.0 + 2.0 * np.cos(theta_max),
+            cos_floor=_cos_floor(s),
             bearing_model=self.bearing_model,
             coupling=self.coupling,
             terminal=self.terminal,
@@ -579,10 +581,8 @@ class ConvexMPC:
                         warnings.filterwarnings("ignore", message="Solution may be inaccurate")
                         prog.prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
                 status = str(prog.prob.status)
-            except (KeyboardInterrupt, SystemExit):
-                raise
             except BaseException as exc:  # noqa: BLE001 - includes pyo3's PanicException
-                if not isinstance(exc, Exception) and type(exc).__name__ != "PanicException":
+                if not recordable_error(exc):  # KeyboardInterrupt, SystemExit
                     raise
                 status = "solver_error"
                 stats["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"

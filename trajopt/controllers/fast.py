@@ -50,6 +50,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from trajopt.lift import basis
+from trajopt.simulate import recordable_error
 
 Array = np.ndarray
 
@@ -336,13 +337,12 @@ class ConicProblem:
                 self._solver.update(P=prog.P_data, q=prog.q, A=prog.A_data, b=prog.b)
             self._opts = opts
             sol = self._solver.solve()
-        except Exception as exc:
-            self._solver, self._opts = None, None
-            raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
         except BaseException as exc:  # a Rust panic surfaces as pyo3's PanicException
-            if type(exc).__name__ != "PanicException":
+            if not recordable_error(exc):
                 raise
             self._solver, self._opts = None, None
+            if isinstance(exc, Exception):
+                raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
             raise SolverError(f"Clarabel panicked: {exc}") from None
         word = str(sol.status).split(".")[-1]
         self.status = STATUS_MAP.get(word, "solver_error")
