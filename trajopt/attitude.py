@@ -176,12 +176,8 @@ def _eig_top_rows(S: Array, iters: int = 10) -> tuple[Array, Array]:
     sm, cm = _minors(a)
     # p(l) = l^4 + c2 l^2 + c1 l + c0: c2 = -tr(A^2) / 2, c1 = -tr(adj A), c0 = det A
     c2 = -0.5 * t2
-    c1 = -(
-        (a[1][1] * cm[5] - a[1][2] * cm[4] + a[1][3] * cm[3])
-        + (a[0][0] * cm[5] - a[0][2] * cm[2] + a[0][3] * cm[1])
-        + (a[3][0] * sm[4] - a[3][1] * sm[2] + a[3][3] * sm[0])
-        + (a[2][0] * sm[3] - a[2][1] * sm[1] + a[2][2] * sm[0])
-    )
+    d0, d1, d2, d3 = _adjugate_diagonal(a, sm, cm)
+    c1 = -(d0 + d1 + d2 + d3)
     c0 = (
         sm[0] * cm[5]
         - sm[1] * cm[4]
@@ -242,32 +238,43 @@ def _minors(a: list[list[Array]]) -> tuple[list[Array], list[Array]]:
     return s, c
 
 
+def _adjugate_diagonal(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[Array]:
+    """The diagonal of :func:`_adjugate` alone (its sum is ``tr adj``)."""
+    return [
+        a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3],
+        a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
+        a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0],
+        a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0],
+    ]
+
+
 def _adjugate(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[list[Array]]:
     """Adjugate (transposed cofactor matrix) of a 4 x 4 matrix from its 2 x 2 minors."""
+    d = _adjugate_diagonal(a, s, c)
     return [
         [
-            a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3],
+            d[0],
             -a[0][1] * c[5] + a[0][2] * c[4] - a[0][3] * c[3],
             a[3][1] * s[5] - a[3][2] * s[4] + a[3][3] * s[3],
             -a[2][1] * s[5] + a[2][2] * s[4] - a[2][3] * s[3],
         ],
         [
             -a[1][0] * c[5] + a[1][2] * c[2] - a[1][3] * c[1],
-            a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
+            d[1],
             -a[3][0] * s[5] + a[3][2] * s[2] - a[3][3] * s[1],
             a[2][0] * s[5] - a[2][2] * s[2] + a[2][3] * s[1],
         ],
         [
             a[1][0] * c[4] - a[1][1] * c[2] + a[1][3] * c[0],
             -a[0][0] * c[4] + a[0][1] * c[2] - a[0][3] * c[0],
-            a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0],
+            d[2],
             -a[2][0] * s[4] + a[2][1] * s[2] - a[2][3] * s[0],
         ],
         [
             -a[1][0] * c[3] + a[1][1] * c[1] - a[1][2] * c[0],
             a[0][0] * c[3] - a[0][1] * c[1] + a[0][2] * c[0],
             -a[3][0] * s[3] + a[3][1] * s[1] - a[3][2] * s[0],
-            a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0],
+            d[3],
         ],
     ]
 
