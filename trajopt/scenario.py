@@ -459,12 +459,14 @@ def from_configuration(
     rotations: ArrayLike,
     desired_rotations: ArrayLike | None = None,
     _stacklevel: int = 2,
+    warn_rigidity: bool = True,
     **kwargs: Any,
 ) -> Scenario:
     """Scenario whose desired bearings are read off a desired configuration (eq. (2)).
 
     A desired configuration that is not infinitesimally bearing rigid is allowed, with one
-    :class:`NonRigidWarning` giving the rank and deficit.
+    :class:`NonRigidWarning` giving the rank and deficit. ``warn_rigidity=False`` skips that
+    dense test (O(n^3): for large teams whose rigidity is known otherwise, :func:`sparse_rigid`).
     """
     dp = _array("desired_positions", desired_positions, (None, 3))
     n = dp.shape[0]
@@ -485,7 +487,7 @@ def from_configuration(
         desired_rotations=dr,
         **kwargs,
     )
-    return _warn_if_not_rigid(s, stacklevel=_stacklevel)
+    return _warn_if_not_rigid(s, stacklevel=_stacklevel) if warn_rigidity else s
 
 
 def _warn_if_not_rigid(s: Scenario, where: str = "", stacklevel: int = 3) -> Scenario:
@@ -672,9 +674,10 @@ def sparse_rigid(
 
     :func:`random_rigid` adds random edges one at a time with a dense rigidity test each time,
     which took 10 minutes at n = 300 on this machine; this builder needs one sparse test
-    (:func:`trajopt.formation.sparse_rigidity`) and builds the Scenario directly, without the
-    dense rigidity warning of :func:`from_configuration`. Returns the scenario and the graph's
-    ``degree``, ``measured_per_agent`` and the rigidity result. Used by the scaling benchmark.
+    (:func:`trajopt.formation.sparse_rigidity`) and builds the Scenario with
+    :func:`from_configuration` without its dense rigidity warning (``warn_rigidity=False``).
+    Returns the scenario and the graph's ``degree``, ``measured_per_agent`` and the rigidity
+    result. Used by the scaling benchmark.
     """
     from scipy.spatial import cKDTree
 
@@ -698,14 +701,7 @@ def sparse_rigid(
         if not check or rig["rigid"] or k >= n - 1:
             break
         k += 1
-    sc = Scenario(
-        edges=edges,
-        desired_bearings=bearings(dp, dr, edges),
-        positions=pos,
-        rotations=rot,
-        desired_positions=dp,
-        desired_rotations=dr,
-        seed=seed,
-        name=f"sparse-rigid-{n}",
+    sc = from_configuration(
+        edges, dp, pos, rot, dr, warn_rigidity=False, seed=seed, name=f"sparse-rigid-{n}"
     )
     return sc, {"degree": k, "measured_per_agent": len(edges) / n, **rig}
