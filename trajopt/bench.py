@@ -60,21 +60,15 @@ TARGETS = {
 
 def machine_info() -> dict[str, Any]:
     """Where and how loaded: platform, CPUs, 1/5/15-minute load averages, thread settings."""
-    import importlib.metadata
+    from trajopt.provenance import package_versions
 
-    versions = {}
-    for pkg in ("numpy", "scipy", "cvxpy", "clarabel", "casadi"):
-        try:
-            versions[pkg] = importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            versions[pkg] = None
     return {
         "platform": f"{platform.system()} {platform.machine()}",
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
         "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
-        "versions": versions,
+        "versions": package_versions(),
     }
 
 
@@ -557,7 +551,7 @@ def write_json(res: dict[str, Any], path: str | Path) -> Path:
 
 
 def _code() -> str:
-    from trajopt.sweep import code_fingerprint
+    from trajopt.provenance import code_fingerprint
 
     return code_fingerprint()
 

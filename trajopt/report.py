@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import csv
 import datetime
-import importlib
-import importlib.metadata
 import io
 import math
 import os
@@ -1683,13 +1681,12 @@ def git_commit() -> str:
 
 
 def _versions() -> list[tuple[str, str]]:
-    out = [("python", platform.python_version())]
-    for pkg in ("numpy", "scipy", "cvxpy", "clarabel", "casadi", "control", "matplotlib"):
-        try:
-            out.append((pkg, importlib.metadata.version(pkg)))
-        except importlib.metadata.PackageNotFoundError:
-            out.append((pkg, "not installed"))
-    return out
+    from trajopt.provenance import NUMERICAL_STACK, package_versions
+
+    versions = package_versions(NUMERICAL_STACK + ("matplotlib",))
+    return [("python", platform.python_version())] + [
+        (pkg, v or "not installed") for pkg, v in versions.items()
+    ]
 
 
 def _title_page(

@@ -56,8 +56,8 @@ from numpy.typing import NDArray
 
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3, random_rotation, rotation_angle
+from trajopt.provenance import code_fingerprint
 from trajopt.scenario import Scenario, named
-from trajopt.sweep import code_fingerprint
 
 Array = NDArray[np.float64]
 

@@ -60,7 +60,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import functools
 import hashlib
 import io
 import json
@@ -83,10 +82,10 @@ import numpy as np
 
 from trajopt.controllers import CONTROLLERS
 from trajopt.jsonio import TMP_SUFFIX, atomic_write_text, jsonable
+from trajopt.provenance import code_fingerprint
 
 #: Controllers that take a horizon.
 HORIZON_CONTROLLERS = ("mpc", "ipopt")
-#: Suffix of temp files; any file with it in ``runs/`` is stale once no sweep is running.
 #: Result columns in the order of ``results.csv``; numeric ``info`` means follow as ``mean_KEY``.
 COLUMNS = (
     "id",
@@ -362,7 +361,6 @@ def config_from_dict(
             raise ValueError(f"{where}: key 'stop_tol' is too large for a float") from None
         if not (math.isfinite(stop_tol) and stop_tol >= 0):
             raise ValueError(f"{where}: key 'stop_tol' must be finite and >= 0, got {stop_tol}")
-        stop_tol = float(stop_tol)
     save = s.get("save_trajectories", False)
     if not isinstance(save, bool):
         raise ValueError(
@@ -422,30 +420,6 @@ def load_config(path: str | Path) -> SweepConfig:
 
 
 # ---------------------------------------------------------------------- one run
-@functools.cache
-def code_fingerprint() -> str:
-    """First 16 hex digits of the SHA-256 of every ``trajopt/**/*.py`` file (path and content)
-    and of the versions of the numerical stack (numpy, scipy, cvxpy, clarabel, casadi, control):
-    a solver upgrade changes results too.
-
-    Studies put it in every run's spec, so a stored result of other library code is recomputed;
-    a sweep records it in ``sweep.json`` and warns when it resumes over results of other code.
-    """
-    root = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    from importlib import metadata
-
-    for pkg in ("numpy", "scipy", "cvxpy", "clarabel", "casadi", "control"):
-        try:
-            h.update(f"{pkg}=={metadata.version(pkg)}".encode())
-        except metadata.PackageNotFoundError:
-            h.update(f"{pkg} missing".encode())
-    return h.hexdigest()[:16]
-
-
 def build_scenario(spec: RunSpec):
     """The scenario of a spec (built-in by name and seed, or loaded from its file)."""
     from trajopt.scenario import NonRigidWarning, load, named
@@ -602,16 +576,22 @@ def execute(spec: RunSpec, out_dir: str | Path, save_trajectory: bool = False) -
     """Run ``spec`` and write its result file at once (the worker's task in every backend)."""
     out_dir = Path(out_dir)
     result, traj = _run(spec)
-    runs = out_dir / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
     if save_trajectory and traj is not None:
         path = trajectory_path(out_dir, spec)
         path.parent.mkdir(parents=True, exist_ok=True)
         traj.save(path)
         with open(path, "rb") as f:
             os.fsync(f.fileno())
-    record = {**result, "spec": spec.to_dict(), "code": code_fingerprint()}
-    atomic_write_text(result_path(out_dir, spec), json.dumps(record, allow_nan=False, indent=1))
+    return _write_result(
+        out_dir, spec, {**result, "spec": spec.to_dict(), "code": code_fingerprint()}
+    )
+
+
+def _write_result(out_dir: str | Path, item: Any, record: dict[str, Any]) -> dict[str, Any]:
+    """Write ``record`` as ``item``'s result file (strict JSON, atomic rename) and return it."""
+    path = result_path(out_dir, item)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(record, allow_nan=False, indent=1))
     return record
 
 
@@ -678,11 +658,13 @@ class _SignalGuard:
             signal.signal(s, h)
 
 
-def _iter_joblib(todo, out_dir, save, jobs) -> Iterator[dict[str, Any]]:
+def _iter_joblib(fn: Callable, calls: Iterator[tuple], jobs: int) -> Iterator[dict[str, Any]]:
+    """``fn(*args)`` for every ``args`` of ``calls`` in joblib's loky processes, results as they
+    finish (one task per batch, so a finished run is reported and written at once)."""
     from joblib import Parallel, delayed
 
     par = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered", batch_size=1)
-    yield from par(delayed(execute)(spec, str(out_dir), save) for spec in todo)
+    yield from par(delayed(fn)(*args) for args in calls)
 
 
 def connect(address: str, timeout: float = 10.0):
@@ -779,6 +761,15 @@ def _exclusive(out: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _read_all(out: Path, items: Sequence[Any]) -> list[dict[str, Any]]:
+    """Every item's result, in order, read back from its file after a run."""
+    results = [read_result(out, t) for t in items]
+    missing = [t.id for t, r in zip(items, results, strict=True) if r is None]
+    if missing:
+        raise SweepError(f"result file missing after the run: {missing[0]}")
+    return results  # type: ignore[return-value]
 
 
 def _drive(
@@ -887,8 +878,10 @@ def _run_sweep(
     }
     atomic_write_text(out / "sweep.json", json.dumps(meta, indent=1, allow_nan=False))
 
+    stored = {s.id: read_result(out, s) for s in specs}  # each result file read once here
+
     def done(spec: RunSpec) -> bool:
-        r = read_result(out, spec)
+        r = stored[spec.id]
         if r is None:
             return False
         ok = r.get("status") == "ok"
@@ -902,12 +895,8 @@ def _run_sweep(
     todo_ids = {s.id for s in todo}
     skipped = [s.id for s in specs if s.id not in todo_ids]
     local = scheduler is None
-    other = []  # stored results computed by other library code
-    for s in specs:
-        if s.id not in todo_ids:
-            r = read_result(out, s)
-            if r is not None and r.get("code") != code_fingerprint():
-                other.append(s.id)
+    # stored results computed by other library code
+    other = [i for i in skipped if stored[i].get("code") != code_fingerprint()]  # type: ignore[union-attr]
     if other:
         # kept (a sweep is a cache of expensive runs), but never silently: the user decides
         warnings.warn(
@@ -927,14 +916,12 @@ def _run_sweep(
             return _iter_dask(todo, out, config.save_trajectories, scheduler)
         if jobs == 1:
             return (execute(s, out, config.save_trajectories) for s in todo)
-        return _iter_joblib(todo, out, config.save_trajectories, jobs)
+        save = config.save_trajectories
+        return _iter_joblib(execute, ((s, str(out), save) for s in todo), jobs)
 
     def collect() -> tuple[list[dict[str, Any]], Path]:
-        results = [read_result(out, s) for s in specs]
-        missing = [s.id for s, r in zip(specs, results, strict=True) if r is None]
-        if missing:
-            raise SweepError(f"result file missing after the run: {missing[0]}")
-        return results, write_results_csv(out / "results.csv", results)  # type: ignore[arg-type]
+        results = _read_all(out, specs)
+        return results, write_results_csv(out / "results.csv", results)
 
     computed, (results, csv_path) = _drive(
         iterate,
@@ -962,11 +949,7 @@ def execute_task(
     The record is ``compute(task)`` plus ``"id"`` and ``"spec": task.to_dict()``, so that
     :func:`read_result` recognises it exactly as it recognises a :class:`RunSpec`'s result.
     """
-    record = {**compute(task), "id": task.id, "spec": task.to_dict()}
-    runs = Path(out_dir) / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(result_path(out_dir, task), json.dumps(record, allow_nan=False, indent=1))
-    return record
+    return _write_result(out_dir, task, {**compute(task), "id": task.id, "spec": task.to_dict()})
 
 
 def run_tasks(
@@ -1012,23 +995,11 @@ def run_tasks(
                 return (r for r in ())
             if jobs == 1:
                 return (execute_task(compute, t, out) for t in todo)
-            from joblib import Parallel, delayed
-
-            par = Parallel(
-                n_jobs=jobs, backend="loky", return_as="generator_unordered", batch_size=1
-            )
-            return par(delayed(execute_task)(compute, t, str(out)) for t in todo)
-
-        def collect() -> list[dict[str, Any]]:
-            results = [read_result(out, t) for t in tasks]
-            missing = [t.id for t, r in zip(tasks, results, strict=True) if r is None]
-            if missing:
-                raise SweepError(f"result file missing after the run: {missing[0]}")
-            return results  # type: ignore[return-value]
+            return _iter_joblib(execute_task, ((compute, t, str(out)) for t in todo), jobs)
 
         computed, results = _drive(
             iterate,
-            collect,
+            lambda: _read_all(out, tasks),
             out=out,
             label=desc,
             desc=desc,
