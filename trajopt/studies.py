@@ -642,8 +642,8 @@ HORIZON_SUMMARY_COLUMNS = (
 )
 
 
-#: Number format of each numeric column of the horizon tables (others are shown as they are).
-HORIZON_FORMATS = {
+#: Number format of each numeric column of the study tables (others are shown as they are).
+COLUMN_FORMATS = {
     "final error": ".2e",
     "total cost": ".4g",
     "median total cost": ".4g",
@@ -653,9 +653,14 @@ HORIZON_FORMATS = {
     "worst step [ms]": ".3g",
     "max SO(3) distance": ".2e",
     "max rounding gap": ".2e",
+    "initial error": ".3g",
+    "median final error": ".2e",
+    "worst final error": ".2e",
+    "median run [s]": ".3g",
+    "wall [s]": ".3g",
 }
-HORIZON_RUN_FORMATS = tuple(HORIZON_FORMATS.get(c) for c in HORIZON_RUN_COLUMNS)
-HORIZON_SUMMARY_FORMATS = tuple(HORIZON_FORMATS.get(c) for c in HORIZON_SUMMARY_COLUMNS)
+HORIZON_RUN_FORMATS = tuple(COLUMN_FORMATS.get(c) for c in HORIZON_RUN_COLUMNS)
+HORIZON_SUMMARY_FORMATS = tuple(COLUMN_FORMATS.get(c) for c in HORIZON_SUMMARY_COLUMNS)
 
 
 def _horizon_row(r: dict[str, Any]) -> list[Any]:
@@ -1021,22 +1026,8 @@ MC_RUN_COLUMNS = (
     "failed solves",
     "max SO(3) distance",
 )
-MC_RUN_FORMATS = (
-    None,
-    None,
-    None,
-    None,
-    None,
-    ".3g",
-    ".2e",
-    None,
-    ".4g",
-    ".4g",
-    ".3g",
-    ".3g",
-    None,
-    ".2e",
-)
+MC_RUN_FORMATS = tuple(COLUMN_FORMATS.get(c) for c in MC_RUN_COLUMNS)
+MC_SUMMARY_FORMATS = tuple(COLUMN_FORMATS.get(c) for c in MC_SUMMARY_COLUMNS)
 
 
 def _mc_run_row(r: dict[str, Any]) -> list[Any]:
@@ -1325,21 +1316,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
             "still decreasing when the budget ran out; solver failures = some solves not "
             "'optimal'. Median steps over the successful runs, other medians over all runs.",
             "csv": "monte_carlo_summary.csv",
-            "formats": [
-                None,
-                None,
-                None,
-                None,
-                None,
-                None,
-                ".2e",
-                ".2e",
-                None,
-                ".4g",
-                ".3g",
-                ".3g",
-                None,
-            ],
+            "formats": list(MC_SUMMARY_FORMATS),
             "fontsize": 6.5,
         },
     ]
