@@ -25,10 +25,11 @@ from trajopt.controllers.ipopt import (
     Plan,
     build_problem,
     exp_so3_casadi,
+    state_vector,
 )
-from trajopt.formation import bearing_error, bearings, relative_directions
+from trajopt.formation import bearing_error, bearings, guarded_pairs, relative_directions
 from trajopt.lie import exp_so3, hat
-from trajopt.scenario import paper_rigid
+from trajopt.scenario import from_configuration, paper_rigid
 from trajopt.simulate import State, input_energy, plant_step, simulate
 
 #: Steps for paper_rigid() with H = 5 to reach 1e-6 (measured 52-53, budget 1.5x).
@@ -196,11 +197,46 @@ def test_bounds_and_separation_respected_and_active(scenario):
     # the bounds bind at this far-from-target state, so the check above is not vacuous
     assert np.sum(np.abs(plan.v) > s.v_max - 1e-6) > 0
     assert np.sum(np.abs(plan.omega) > s.omega_max - 1e-6) > 0
-    _, d0 = relative_directions(s.positions, s.edges)
+    pairs = guarded_pairs(s.n, s.edges)
+    assert len(pairs) == s.n * (s.n - 1) // 2  # every pair of a 7-agent team
+    _, d0 = relative_directions(s.positions, pairs)
     r = np.minimum(c.min_separation * d0.min(), d0)
     for k in range(1, 4):
-        _, d = relative_directions(plan.positions[k], s.edges)
+        _, d = relative_directions(plan.positions[k], pairs)
         assert np.all(d >= r * (1 - 1e-6))
+
+
+def test_unmeasured_pair_is_kept_apart():
+    """Regression: only measured edges were guarded, so two agents that no edge joins could be
+    planned onto each other. The separation rows now cover every pair of a small team (the
+    rule ConvexMPC uses): a plan that puts agents 0 and 1 (no edge between them) on the same
+    point violates a row, and the closed loop keeps them apart."""
+    dp = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, 0, 1], [0, -1, 0.5]], dtype=float)
+    edges = [(i, j) for i in range(5) for j in range(5) if i != j and {i, j} != {0, 1}]
+    s = from_configuration(edges, dp, dp * 1.2, np.broadcast_to(np.eye(3), (5, 3, 3)))
+    c = IpoptMPC(horizon=2)
+    c.reset(s)
+    prob = c.problem
+    assert prob.q == 10 and prob.stage_constraints() == 12 * 5 + 10
+    g = ca.Function("g", [prob.nlp["x"], prob.nlp["p"]], [prob.nlp["g"]])
+    P = s.positions.copy()
+    R = s.rotations.copy()
+    X = np.tile(state_vector(P, R), (3, 1))
+    Pc = P.copy()
+    Pc[0] = Pc[1]  # agents 0 and 1 on one point at stage 1 (states need not follow dynamics)
+    X[1] = state_vector(Pc, R)
+    w = prob.pack(np.zeros((2, 30)), X)
+    gv = np.asarray(g(w, c.parameters(P, R))).ravel().reshape(2, -1)[:, 12 * 5 :]
+    lo, _ = prob.constraint_bounds()
+    assert np.all(lo.reshape(2, -1)[:, 60:] == 0)  # separation rows: d^2 - r^2 >= 0
+    col = {tuple(q): t for t, q in enumerate(guarded_pairs(5, s.edges).tolist())}[(0, 1)]
+    r01 = min(c._radius, float(np.linalg.norm(P[0] - P[1])))
+    assert r01 > 0.1
+    assert gv[0, col] == pytest.approx(-(r01**2), rel=1e-12)  # the (0, 1) row is violated
+    tr = simulate(s, c, steps=10)
+    r = c.min_separation * relative_directions(s.positions, guarded_pairs(5, s.edges))[1].min()
+    d01 = np.linalg.norm(tr.positions[:, 0] - tr.positions[:, 1], axis=1)
+    assert d01.min() >= r * (1 - 1e-6)
 
 
 def test_multi_start_no_worse_than_single_start(scenario):
@@ -301,9 +337,10 @@ def test_closed_loop_h5_converges_all_optimal(scenario):
     assert tr.steps_to(1e-6) <= STEP_BUDGET_H5
     assert tr.failures == 0 and set(tr.status) == {"optimal"}
     assert all(i["warm_started"] for i in tr.info[1:])
-    # separation held: no edge shorter than the constraint radius
-    _, d0 = relative_directions(s.positions, s.edges)
-    dmin = min(relative_directions(P, s.edges)[1].min() for P in tr.positions)
+    # separation held: no pair closer than the constraint radius
+    pairs = guarded_pairs(s.n, s.edges)
+    _, d0 = relative_directions(s.positions, pairs)
+    dmin = min(relative_directions(P, pairs)[1].min() for P in tr.positions)
     # (an interior-point solve meets the inequality to its tolerance, not exactly)
     assert dmin >= c.min_separation * d0.min() * (1 - 1e-6)
 

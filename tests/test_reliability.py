@@ -863,7 +863,28 @@ def test_convex_keeps_the_best_attempt(monkeypatch, tiny, backend):
     info = tr.info[1]
     assert info["used_attempt"] == 2 and info["attempts"] == 4
     assert info["attempt_statuses"] == ["user_limit", "optimal_inaccurate"] + ["user_limit"] * 2
+    # Clarabel's own words are kept too, and the used attempt's word is solver_status
+    assert (
+        info["attempt_solver_statuses"] == ["MaxIterations", "AlmostSolved"] + ["MaxIterations"] * 2
+    )
+    assert info["solver_status"] == "AlmostSolved"
     assert np.isfinite(info["objective"]) and np.abs(tr.v[1]).max() > 0
+
+
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_convex_keeps_clarabel_status_words(monkeypatch, tiny, backend):
+    """Regression: only cvxpy's words were kept, and cvxpy maps NumericalError and
+    InsufficientProgress both to solver_error (MaxIterations and MaxTime both to user_limit), so
+    a user could not tell a numerical breakdown from a stall."""
+    c = ConvexMPC(horizon=1, backend=backend)
+    plan = ["NumericalError", "InsufficientProgress", "MaxTime", "MaxIterations"]
+    ClarabelFaults(monkeypatch, c, tiny, plan={1: plan})
+    tr = simulate(tiny, c, steps=2)
+    info = tr.info[1]
+    assert info["attempt_statuses"] == ["solver_error"] * 2 + ["user_limit"] * 2
+    assert info["attempt_solver_statuses"] == plan
+    assert info["solver_status"] == "MaxIterations" and info["fallback"] == "shifted_plan"
+    assert tr.info[0]["solver_status"] in ("Solved", "AlmostSolved")
 
 
 @pytest.mark.parametrize("backend", ["fast", "cvxpy"])
@@ -875,6 +896,8 @@ def test_convex_successful_retry_carries_no_stale_error(monkeypatch, tiny, backe
     assert tr.status[1] == "optimal"
     assert "error" not in tr.info[1]
     assert tr.info[1]["attempt_statuses"] == ["solver_error", "optimal"]
+    assert tr.info[1]["attempt_solver_statuses"] == [None, "Solved"]
+    assert tr.info[1]["solver_status"] == "Solved"
 
 
 def test_solver_panic_is_recorded_but_ctrl_c_still_stops(tiny):
@@ -1107,10 +1130,17 @@ def _pair_distances(P: np.ndarray) -> np.ndarray:
 def test_convex_separation_keeps_an_unmeasured_pair_apart():
     """Measured: without separation (safety=0) the pair 0-1 comes to 0.012 of the smallest
     initial distance d0 in 20 steps, the gradient law to 3e-4 d0 in 150; with the default safety
-    0.3 every pair stays at >= 0.3 d0 (the constraint is active) and no edge guard is needed."""
+    0.3 every pair stays at >= 0.3 d0 (the constraint is active) and no edge guard is needed.
+    IpoptMPC: without separation 3.6e-6 d0 in 30 steps; its separation rows guarded the measured
+    edges only, so it did the same by default (regression); now every pair of the team is guarded
+    and the pair stays at 0.1 d0 (active)."""
     s = _collision_scenario()
     d0 = _pair_distances(s.positions).min()
-    for ctrl, steps in ((ConvexMPC(horizon=1, safety=0.0), 20), (BearingGradient(), 150)):
+    for ctrl, steps in (
+        (ConvexMPC(horizon=1, safety=0.0), 20),
+        (BearingGradient(), 150),
+        (IpoptMPC(horizon=3, min_separation=0.0), 30),
+    ):
         tr = simulate(s, ctrl, steps=steps)
         assert tr.stop_reason == "steps"  # the pair is not an edge: the guard does not see it
         assert _pair_distances(tr.positions).min() < 0.05 * d0, type(ctrl).__name__
@@ -1118,6 +1148,10 @@ def test_convex_separation_keeps_an_unmeasured_pair_apart():
     tr = simulate(s, c, steps=20)
     assert set(tr.status) == {"optimal"}
     assert _pair_distances(tr.positions).min() >= 0.95 * c.safety * d0
+    ip = IpoptMPC(horizon=3)
+    tr = simulate(s, ip, steps=30)
+    assert set(tr.status) == {"optimal"}
+    assert _pair_distances(tr.positions).min() >= (1 - 1e-6) * ip.min_separation * d0
 
 
 @pytest.mark.parametrize("backend", ["fast", "cvxpy"])

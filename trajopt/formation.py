@@ -76,6 +76,28 @@ def check_edge_indices(e: Edges, n: int) -> None:
                     raise ValueError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
 
 
+#: Up to this team size every pair of agents is kept apart by the MPCs; beyond it the measured
+#: pairs (the all-pairs constraint count grows like n^2 and its rows couple every agent).
+ALL_PAIRS_MAX_AGENTS = 20
+
+
+def guarded_pairs(n: int, edges: ArrayLike, all_pairs_max: int = ALL_PAIRS_MAX_AGENTS) -> Edges:
+    """The unordered pairs ``(i, j)``, ``i < j``, that the MPCs keep apart (collision avoidance).
+
+    Every pair when ``n <= all_pairs_max``, otherwise the pairs joined by a measured edge in
+    either direction; sorted, shape ``(q, 2)``. One rule for :class:`~trajopt.controllers.convex.
+    ConvexMPC` and :class:`~trajopt.controllers.ipopt.IpoptMPC` (docs/formulation.md sections
+    10.3 and 12).
+    """
+    if n <= all_pairs_max:
+        iu = np.triu_indices(n, k=1)
+        return np.stack(iu, axis=1).astype(int).reshape(-1, 2)
+    e = as_edges(edges)
+    und = np.sort(e, axis=1)
+    und = und[und[:, 0] != und[:, 1]]
+    return np.unique(und, axis=0).astype(int).reshape(-1, 2)
+
+
 def _positions(positions: ArrayLike) -> Array:
     p = np.asarray(positions, dtype=float)
     if p.ndim < 2 or p.shape[-1] != 3:

@@ -57,11 +57,12 @@ from typing import Any, Literal
 
 import cvxpy as cp
 import numpy as np
+from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 from numpy.typing import NDArray
 
 from trajopt.controllers import fast
 from trajopt.controllers.fast import StepData
-from trajopt.formation import relative_directions
+from trajopt.formation import guarded_pairs, relative_directions
 from trajopt.lie import hat, vee
 from trajopt.lift import basis, lift_of, project
 from trajopt.scenario import Scenario
@@ -87,8 +88,6 @@ RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
 #: QDLDL rather than the "auto" choice, which picks faer with two threads from about 10^5 KKT
 #: nonzeros on and was 1.5-3 times slower on a 2-core machine (n = 30..100 agents, H = 5).
 CLARABEL_SETTINGS: dict[str, Any] = {"equilibrate_enable": False, "direct_solve_method": "qdldl"}
-#: Up to this team size every pair of agents gets a separation constraint, beyond it the edges.
-ALL_PAIRS_MAX_AGENTS = 20
 #: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
 #: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
 #: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).
@@ -138,6 +137,7 @@ class _Program:
     sigma: cp.Variable | None = None  # (H * pairs,) separation slacks
     e: cp.Variable | None = None  # (3m,) terminal bearing error, with terminal="lqr"
     e_expr: Any = None  # its defining expression (-(stage-H residual))
+    solver: Any = None  # the _TrajoptClarabel interface this program is solved with
 
 
 def nominal_rollout(
@@ -415,7 +415,16 @@ class ConvexMPC:
         if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error, not a user error
             raise RuntimeError("ConvexMPC program is not DPP")
         return _Program(
-            prob=prob, Z=Z, v=v, w=w, p=p, params=par, sigma=sigma, e=evar, e_expr=eexpr
+            prob=prob,
+            Z=Z,
+            v=v,
+            w=w,
+            p=p,
+            params=par,
+            sigma=sigma,
+            e=evar,
+            e_expr=eexpr,
+            solver=_TrajoptClarabel(),
         )
 
     def _build_fast(self, s: Scenario) -> fast.FastProgram:
@@ -439,11 +448,8 @@ class ConvexMPC:
 
     @staticmethod
     def _pairs(s: Scenario) -> NDArray[np.int_]:
-        """Pairs kept apart: every pair for small teams, the (undirected) edges beyond."""
-        if s.n <= ALL_PAIRS_MAX_AGENTS:
-            return np.array([(i, j) for i in range(s.n) for j in range(i + 1, s.n)], dtype=int)
-        und = {(min(int(i), int(j)), max(int(i), int(j))) for i, j in s.edges}
-        return np.array(sorted(und), dtype=int).reshape(-1, 2)
+        """Pairs kept apart (:func:`trajopt.formation.guarded_pairs`)."""
+        return guarded_pairs(s.n, s.edges)
 
     def reset(self, scenario: Scenario) -> None:
         key = (
@@ -553,7 +559,10 @@ class ConvexMPC:
     def _solve(self) -> tuple[str, dict[str, Any]]:
         """Solve, retrying with :data:`RETRY_SETTINGS` until an attempt ends ``"optimal"``.
 
-        Every attempt's status is recorded in ``attempt_statuses``. When no attempt is
+        Every attempt's status is recorded in ``attempt_statuses`` (cvxpy's words) and
+        ``attempt_solver_statuses`` (Clarabel's own: cvxpy maps ``NumericalError`` and
+        ``InsufficientProgress`` both to ``solver_error``); ``solver_status`` is the word of the
+        attempt whose solution is used. When no attempt is
         ``"optimal"`` but one was ``"optimal_inaccurate"`` (usable: converged to about 1e-7), the
         first such solution is restored and returned as ``"optimal_inaccurate"``, so a later
         failed retry never discards it. Any exception inside the solver (cvxpy's SolverError, an
@@ -567,6 +576,7 @@ class ConvexMPC:
         attempts = [base] + [{**base, **retry} for retry in RETRY_SETTINGS]
         status, stats = "solver_error", {}
         statuses: list[str] = []
+        words: list[str | None] = []
         usable: tuple[int, Any, dict[str, Any]] | None = None
         for attempt, opts in enumerate(attempts):
             try:
@@ -579,7 +589,8 @@ class ConvexMPC:
                     # optimal_inaccurate: the status is recorded per step instead.
                     with warnings.catch_warnings():
                         warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                        prog.prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
+                        prog.solver.last_word = None
+                        prog.prob.solve(solver=prog.solver, warm_start=False, **opts)
                 status = str(prog.prob.status)
             except BaseException as exc:  # noqa: BLE001 - includes pyo3's PanicException
                 if not recordable_error(exc):  # KeyboardInterrupt, SystemExit
@@ -587,6 +598,7 @@ class ConvexMPC:
                 status = "solver_error"
                 stats["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
             statuses.append(status)
+            words.append(_solver_word(prog))
             st = prog.prob.solver_stats
             stats.update(
                 {
@@ -608,6 +620,9 @@ class ConvexMPC:
         if status in ("optimal", "optimal_inaccurate"):
             stats.pop("error", None)
         stats["attempt_statuses"] = statuses
+        # Clarabel's own word (cvxpy's status maps several onto one), None after an exception
+        stats["attempt_solver_statuses"] = words
+        stats["solver_status"] = words[stats.get("used_attempt", len(words)) - 1]
         return status, stats
 
     def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
@@ -706,6 +721,30 @@ class ConvexMPC:
             for i, z in enumerate(row):
                 z.save_value(saved[k][i])
         return rounded
+
+
+class _TrajoptClarabel(CLARABEL):
+    """cvxpy's Clarabel interface that also keeps Clarabel's own status word in
+    :attr:`last_word` (cvxpy's STATUS_MAP sends several words to one, ``NumericalError`` and
+    ``InsufficientProgress`` to ``solver_error``, and raises on those before returning)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.last_word: str | None = None
+
+    def name(self) -> str:
+        return "TRAJOPT_CLARABEL"  # a custom solver must not reuse a built-in name
+
+    def invert(self, solution: Any, inverse_data: Any) -> Any:
+        self.last_word = str(solution.status).split(".")[-1]
+        return super().invert(solution, inverse_data)
+
+
+def _solver_word(prog: _Program | fast.FastProgram) -> str | None:
+    """Clarabel's status word of the last solve of either backend (None: none returned)."""
+    if isinstance(prog, fast.FastProgram):
+        return prog.prob.solver_word
+    return prog.solver.last_word
 
 
 def _snapshot(prog: _Program | fast.FastProgram) -> tuple:

@@ -295,6 +295,7 @@ class ConicProblem:
         self.value_dual: float | None = None
         self.x: Array | None = None
         self.solver_stats: SolverStats | None = None
+        self.solver_word: str | None = None  # Clarabel's own status word of the last solve
         self.wall_time = float("nan")
 
     def is_dcp(self, dpp: bool = False) -> bool:
@@ -312,6 +313,7 @@ class ConicProblem:
         self.status, self.value, self.x = None, None, None
         self.value_dual = None
         self.solver_stats = None
+        self.solver_word = None
         t0 = time.perf_counter()
         try:
             old = self._opts
@@ -345,6 +347,7 @@ class ConicProblem:
                 raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
             raise SolverError(f"Clarabel panicked: {exc}") from None
         word = str(sol.status).split(".")[-1]
+        self.solver_word = word
         self.status = STATUS_MAP.get(word, "solver_error")
         self.solver_stats = SolverStats(int(sol.iterations), float(sol.solve_time))
         self.wall_time = time.perf_counter() - t0

@@ -47,14 +47,19 @@ turns a bearing by pi at almost no energy, and IPOPT follows it into the singula
 ``d / |d|`` (measured: a plan ending with two agents 1.3e-11 apart, gradient 2e5, then
 ``Error_In_Step_Computation``). On ``paper_rigid()`` with H = 5 and no constraint, 16 of 79 steps
 fail (``Error_In_Step_Computation``, ``Maximum_Iterations_Exceeded``) and the closed loop
-oscillates before converging. By default every measured edge therefore keeps, at every stage,
+oscillates before converging. By default every guarded pair (:func:`trajopt.formation.
+guarded_pairs`: every pair up to 20 agents, the measured pairs beyond, the rule ConvexMPC uses)
+therefore keeps, at every stage,
 
     |p_i(k) - p_j(k)|^2 >= r_ij^2,    r_ij = min(s L0, |p_i(0) - p_j(0)|),
 
-with ``s = min_separation`` (default 0.1), ``L0`` the shortest edge of the scenario's initial
-state, and ``p(0)`` the current state (so zero input is always feasible). The optimal plans do
-press against it (edges at exactly ``s L0`` for several steps on ``paper_rigid()``), i.e. the
-constraint is active and changes the solution; ``min_separation=0`` gives the bare problem.
+with ``s = min_separation`` (default 0.1), ``L0`` the smallest distance between guarded agents
+in the scenario's initial state, and ``p(0)`` the current state (so zero input is always
+feasible). Before, only the measured edges were guarded, so two agents that no edge joins could
+pass through each other (regression test ``test_unmeasured_pair_is_kept_apart``). The optimal
+plans do press against it (edges at exactly ``s L0`` for several steps on ``paper_rigid()``),
+i.e. the constraint is active and changes the solution; ``min_separation=0`` gives the bare
+problem.
 
 Status: ``"optimal"`` only when IPOPT returns ``Solve_Succeeded``; otherwise IPOPT's own
 ``return_status``. A start that ends ``Solved_To_Acceptable_Level`` is used (its status says so)
@@ -73,7 +78,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.formation import as_edges, relative_directions
+from trajopt.formation import as_edges, guarded_pairs, relative_directions
 from trajopt.scenario import Scenario
 from trajopt.simulate import State, plant_step
 
@@ -83,7 +88,8 @@ Array = NDArray[np.float64]
 #: (truncation error ``theta2^4 / 9! < 3e-22`` there).
 SERIES_THRESHOLD = 1e-4
 
-#: Default ``min_separation``: edges keep at least this fraction of the shortest initial edge.
+#: Default ``min_separation``: guarded pairs keep at least this fraction of the smallest initial
+#: distance between guarded agents.
 DEFAULT_SEPARATION = 0.1
 
 #: IPOPT return statuses accepted as a usable (but not "optimal") solution.
@@ -136,6 +142,7 @@ class _Problem:
 
     n: int
     m: int
+    q: int  # guarded pairs (separation rows per stage)
     horizon: int
     terminal: str | None
     shooting: str
@@ -185,9 +192,9 @@ class _Problem:
         return 6 * self.n + (12 * self.n if self.shooting == "multiple" else 0)
 
     def stage_constraints(self) -> int:
-        """Constraints per stage: ``[dynamics (12n, multiple shooting), separation (m)]``."""
+        """Constraints per stage: ``[dynamics (12n, multiple shooting), separation (q)]``."""
         return (12 * self.n if self.shooting == "multiple" else 0) + (
-            self.m if self.separation else 0
+            self.q if self.separation else 0
         )
 
     def constraint_bounds(self) -> tuple[Array, Array]:
@@ -264,11 +271,13 @@ def build_problem(
 ) -> _Problem:
     """Build (or fetch from the cache) the parametrised horizon NLP; see the module doc.
 
-    Parameter vector: ``[p_0 (3n), R_0 (9n row-major), b* (3m), W1 (9), W2 (9), eps, r^2 (m),
-    M (9m^2)]`` (``r^2`` only with ``separation``, ``M`` only with ``terminal="lqr"``,
-    column-major, which is the same for symmetric ``M``).
+    Parameter vector: ``[p_0 (3n), R_0 (9n row-major), b* (3m), W1 (9), W2 (9), eps, r^2 (q),
+    M (9m^2)]`` (``r^2`` per guarded pair, :func:`~trajopt.formation.guarded_pairs`, only with
+    ``separation``; ``M`` only with ``terminal="lqr"``, column-major, which is the same for
+    symmetric ``M``).
     """
     e = as_edges(edges)
+    pairs = guarded_pairs(n, e)
     key = (n, tuple(map(tuple, e.tolist())), horizon, terminal, shooting, separation, max_iter, tol)
     if key in _CACHE:
         _CACHE[key] = _CACHE.pop(key)  # most recently used last
@@ -285,7 +294,7 @@ def build_problem(
     eps = SX.sym("eps")
     params = [p0, r0, bstar, ca.vec(W1), ca.vec(W2), eps]
     if separation:
-        r2 = SX.sym("r2", m)
+        r2 = SX.sym("r2", len(pairs))
         params.append(r2)
     if terminal == "lqr":
         Mv = SX.sym("M", 9 * m * m)
@@ -336,7 +345,7 @@ def build_problem(
         else:
             x = x_next
         if separation:
-            for q, (i, j) in enumerate(e.tolist()):
+            for q, (i, j) in enumerate(pairs.tolist()):
                 d = x[3 * i : 3 * i + 3] - x[3 * j : 3 * j + 3]
                 g_parts.append(ca.dot(d, d) - r2[q])
         xs.append(x)
@@ -351,6 +360,7 @@ def build_problem(
     prob = _Problem(
         n=n,
         m=m,
+        q=len(pairs),
         horizon=H,
         terminal=terminal,
         shooting=shooting,
@@ -433,7 +443,8 @@ class IpoptMPC:
     shooting : {"multiple", "single"}
         States as variables (default) or eliminated.
     min_separation : float
-        Fraction ``s`` of the shortest initial edge length ``L0``: every measured edge keeps
+        Fraction ``s`` of the smallest initial distance ``L0`` between guarded agents: every
+        guarded pair (every pair up to 20 agents, the measured pairs beyond) keeps
         ``|p_i - p_j| >= r_ij = min(s L0, current |p_i - p_j|)`` at every stage (module doc,
         "Separation"). ``0`` removes the constraint: the bare problem of eq. (17).
 
@@ -494,6 +505,7 @@ class IpoptMPC:
         self._lam_g: Array | None = None
         self._lam_x: Array | None = None
         self._radius = 0.0
+        self._pairs = np.zeros((0, 2), dtype=int)
 
     # ---------------------------------------------------------------- set-up
     def reset(self, scenario: Scenario) -> None:
@@ -512,8 +524,11 @@ class IpoptMPC:
         self._rng = np.random.default_rng(self.seed)
         self.plan = None
         self._lam_g = self._lam_x = None
-        _, d0 = relative_directions(scenario.positions, scenario.edges)
-        self._radius = self.min_separation * float(d0.min())
+        self._pairs = guarded_pairs(scenario.n, scenario.edges)
+        self._radius = 0.0
+        if len(self._pairs):
+            _, d0 = relative_directions(scenario.positions, self._pairs)
+            self._radius = self.min_separation * float(d0.min())
 
     def parameters(self, positions: Array, rotations: Array, M: Array | None = None) -> Array:
         """The NLP parameter vector at the current state (layout in :func:`build_problem`)."""
@@ -527,7 +542,7 @@ class IpoptMPC:
             [s.step],
         ]
         if prob.separation:
-            _, d = relative_directions(positions, s.edges)
+            _, d = relative_directions(positions, self._pairs)
             parts.append(np.minimum(self._radius, d) ** 2)
         if prob.terminal == "lqr":
             if M is None:
