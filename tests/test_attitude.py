@@ -16,6 +16,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from trajopt import attitude, lie, lift
+from trajopt.errors import InputError
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -232,9 +233,9 @@ def test_alignment_recovers_rotation_eq11(k):
 
 
 def test_alignment_cost_rejects_mismatched_shapes():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.alignment_cost(np.zeros((3, 3)), np.zeros((4, 3)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.alignment_cost(np.zeros((3, 2)), np.zeros((3, 2)))
 
 
@@ -247,18 +248,18 @@ def test_alignment_cost_rejects_mismatched_shapes():
 def test_non_finite_cost_raises(bad):
     C = np.eye(3)
     C[1, 2] = bad
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.maximize_alignment(C)
     Cb = np.zeros((2, 3, 3))
     Cb[1, 0, 0] = bad
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.maximize_alignment(Cb, method="sdp")
 
 
 def test_bad_shape_and_method_raise():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.maximize_alignment(np.eye(4))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         attitude.maximize_alignment(np.eye(3), method="svd")
 
 

@@ -390,3 +390,34 @@ def test_performance_page_uses_bench_json_only_from_this_code(tmp_path, monkeypa
     summary, text = page_text(tmp_path)
     assert "was measured with other trajopt code" in summary["source"]
     assert "Numbers measured while this report was built" in summary["source"]
+
+
+@pytest.mark.parametrize("fault", [ValueError, RuntimeError, IndexError])
+def test_program_fault_is_one_internal_error_line_not_bad_input(capsys, monkeypatch, fault):
+    """Regression: any ValueError raised deep inside a run (a fault of the program, not of the
+    input) was reported as bad input with status 2, and other exceptions as a traceback. Now bad
+    input (InputError) is status 2 and every other exception one ``internal error:`` line with
+    status 1, naming the type and where it was raised."""
+    import trajopt.simulate as sim
+
+    def broken_step(*args, **kwargs):
+        raise fault("boom")
+
+    monkeypatch.setattr(sim, "plant_step", broken_step)
+    rc, out, err = call(
+        capsys, "simulate", "--scenario", "paper-rigid", "--controller", "gradient", "--steps", "3"
+    )
+    assert rc == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err
+    assert lines[0].startswith(f"internal error: {fault.__name__} at test_cli.py:")  # innermost
+    assert "boom" in lines[0] and "TRAJOPT_TRACEBACK=1" in lines[0]
+    monkeypatch.setenv("TRAJOPT_TRACEBACK", "1")
+    rc, _, err = call(
+        capsys, "simulate", "--scenario", "paper-rigid", "--controller", "gradient", "--steps", "3"
+    )
+    assert rc == 1 and "Traceback (most recent call last)" in err and "broken_step" in err
+    # bad input is still a usage error (status 2), one line
+    monkeypatch.delenv("TRAJOPT_TRACEBACK")
+    rc, _, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--steps", "0")
+    assert rc == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1

@@ -11,6 +11,7 @@ import pytest
 from trajopt import scenario as S
 from trajopt.attitude import alignment_cost, maximize_alignment
 from trajopt.controllers.convex import ConvexMPC, GreedyRelaxation, bearing_model_data
+from trajopt.errors import InputError
 from trajopt.formation import bearing_error, bearings, relative_directions
 from trajopt.lie import exp_so3, hat, random_rotation
 from trajopt.lift import in_conv_so3
@@ -270,5 +271,5 @@ def test_long_horizon_converges_faster_than_greedy():
 
 def test_bad_options_raise():
     for kwargs in ({"horizon": 0}, {"horizon": -2}, {"terminal": "x"}, {"bearing_model": "q"}):
-        with pytest.raises(ValueError):
+        with pytest.raises(InputError):
             ConvexMPC(**kwargs)

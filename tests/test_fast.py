@@ -34,6 +34,7 @@ from trajopt.controllers.convex import (
     GreedyRelaxation,
 )
 from trajopt.controllers.fast import _Pattern, lift_rows, svec_weights, vee_of_rt
+from trajopt.errors import InputError
 from trajopt.lie import exp_so3, hat, random_rotation, vee
 from trajopt.lift import lift_of, project
 from trajopt.simulate import State, plant_step, simulate
@@ -86,7 +87,7 @@ def test_pattern_fill_matches_scipy_coo_assembly():
 
 
 def test_bad_backend_raises():
-    with pytest.raises(ValueError, match="backend"):
+    with pytest.raises(InputError, match="backend"):
         ConvexMPC(backend="osqp")
 
 

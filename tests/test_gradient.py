@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from trajopt import scenario as sc
 from trajopt.controllers import BearingGradient, make_controller
 from trajopt.controllers.gradient import bearing_gradient, scale_to_box
+from trajopt.errors import InputError
 from trajopt.formation import bearing_error, bearings
 from trajopt.simulate import State, simulate
 
@@ -169,11 +170,11 @@ def test_bearing_only_position_law():
 
 # ------------------------------------------------------------------------------ construction
 def test_invalid_gains_and_mode_and_unreset_step():
-    with pytest.raises(ValueError, match="k_v must be a finite positive"):
+    with pytest.raises(InputError, match="k_v must be a finite positive"):
         BearingGradient(k_v=0.0)
-    with pytest.raises(ValueError, match="k_omega must be a finite positive"):
+    with pytest.raises(InputError, match="k_omega must be a finite positive"):
         BearingGradient(k_omega=-1.0)
-    with pytest.raises(ValueError, match="mode"):
+    with pytest.raises(InputError, match="mode"):
         BearingGradient(mode="fast")  # type: ignore[arg-type]
     s = sc.random_rigid(3, 0)
     with pytest.raises(RuntimeError, match="reset"):

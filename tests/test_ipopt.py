@@ -27,6 +27,7 @@ from trajopt.controllers.ipopt import (
     exp_so3_casadi,
     state_vector,
 )
+from trajopt.errors import InputError
 from trajopt.formation import bearing_error, bearings, guarded_pairs, relative_directions
 from trajopt.lie import exp_so3, hat
 from trajopt.scenario import from_configuration, paper_rigid
@@ -370,7 +371,7 @@ def test_build_is_cached_not_rebuilt(scenario):
 )
 def test_bad_options_raise(kwargs):
     key = next(iter(kwargs))
-    with pytest.raises(ValueError, match=key):
+    with pytest.raises(InputError, match=key):
         IpoptMPC(**kwargs)
 
 

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import kstest
 
 from trajopt import lie
+from trajopt.errors import InputError
 
 SETTINGS = settings(max_examples=60, deadline=None)
 EPS = np.finfo(float).eps
@@ -102,9 +103,9 @@ def test_hat_inverts_vee_on_skew_part(M):
 
 
 def test_hat_vee_reject_wrong_shapes():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lie.hat(np.zeros(4))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lie.vee(np.zeros((2, 2)))
 
 
@@ -134,7 +135,7 @@ def test_log_of_exp_is_identity_below_pi(w):
 
 
 def test_log_rejects_wrong_shape():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lie.log_so3(np.eye(4))
 
 
@@ -463,7 +464,7 @@ def test_left_jacobian_matches_series_elsewhere():
 
 
 def test_se3_exp_rejects_wrong_shape():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lie.se3_exp(np.zeros(3))
 
 

@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import special_ortho_group
 
 from trajopt import lie, lift
+from trajopt.errors import InputError
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -61,7 +62,7 @@ def test_basis_symmetric_traceless(n):
 
 def test_basis_is_read_only():
     B = lift.basis(3)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):  # numpy's own error
         B[0, 0, 0, 0] = 1.0
 
 
@@ -287,7 +288,7 @@ def test_in_conv_son_n4():
 
 
 def test_in_conv_son_rejects_bad_shape():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.in_conv_son(np.zeros((3, 4)))
 
 
@@ -332,34 +333,34 @@ def test_paper_table_z1_is_rank_one():
 
 @pytest.mark.parametrize("n", [1, 0, -2, 2.0, "3"])
 def test_basis_rejects_bad_n(n):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.basis(n)
 
 
 @pytest.mark.parametrize("shape", [(3, 3), (1, 1), (6, 6), (4, 3), (4,)])
 def test_project_rejects_bad_size(shape):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.project(np.zeros(shape))
 
 
 @pytest.mark.parametrize("length", [8, 3, 1])
 def test_rotation_from_unit_vector_rejects_bad_length(length):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.rotation_from_unit_vector(np.ones(length))
 
 
 def test_rotation_from_unit_vector_rejects_zero():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.rotation_from_unit_vector(np.zeros(4))
 
 
 def test_lift_of_rejects_non_3x3():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.lift_of(np.eye(4))
 
 
 def test_adjoint_rejects_bad_shape():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         lift.adjoint(np.zeros((2, 3)))
 
 

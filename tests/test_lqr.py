@@ -23,6 +23,7 @@ from trajopt.controllers.lqr import (
     riccati,
     terminal_cost_matrix,
 )
+from trajopt.errors import InputError
 from trajopt.formation import bearings
 from trajopt.scenario import paper_rigid, random_rigid
 from trajopt.simulate import State, plant_step, simulate
@@ -258,13 +259,13 @@ def test_riccati_failure_gives_zero_input(monkeypatch):
 
 def test_bad_arguments_raise():
     sc = scenarios()[1]
-    with pytest.raises(ValueError, match="schedule"):
+    with pytest.raises(InputError, match="schedule"):
         LQRBaseline(schedule="later")
-    with pytest.raises(ValueError, match="step"):
+    with pytest.raises(InputError, match="step"):
         riccati(sc.positions, sc.rotations, sc.edges, sc.W1, sc.W2, 0.0)
-    with pytest.raises(ValueError, match="rotations"):
+    with pytest.raises(InputError, match="rotations"):
         riccati(sc.positions, sc.rotations[:-1], sc.edges, sc.W1, sc.W2, 0.1)
-    with pytest.raises(ValueError, match="W2"):
+    with pytest.raises(InputError, match="W2"):
         riccati(sc.positions, sc.rotations, sc.edges, sc.W1, np.eye(2), 0.1)
     with pytest.raises(RuntimeError, match="before reset"):
         LQRBaseline().step(State(0, sc.positions, sc.rotations))

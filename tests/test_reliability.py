@@ -47,6 +47,7 @@ from trajopt.controllers.convex import RETRY_SETTINGS, ConvexMPC
 from trajopt.controllers.gradient import BearingGradient
 from trajopt.controllers.ipopt import IpoptMPC, build_problem
 from trajopt.controllers.lqr import LQRBaseline
+from trajopt.errors import InputError
 from trajopt.simulate import State, Trajectory, simulate
 from trajopt.sweep import summarize
 
@@ -417,20 +418,20 @@ def test_rigid_file_and_built_ins_warn_as_often_as_they_should(tmp_path):
 @pytest.mark.parametrize("name", ["mpc", "ipopt"])
 @pytest.mark.parametrize("horizon", [0, -1, 2.5, True, "3", math.nan])
 def test_make_controller_rejects_bad_horizons(name, horizon):
-    with pytest.raises(ValueError, match=r"horizon must be an integer >= 1"):
+    with pytest.raises(InputError, match=r"horizon must be an integer >= 1"):
         make_controller(name, horizon)
 
 
 @pytest.mark.parametrize("cls", [ConvexMPC, IpoptMPC])
 @pytest.mark.parametrize("horizon", [0, -5, 1.0, None, "2"])
 def test_horizon_controllers_reject_bad_horizons(cls, horizon):
-    with pytest.raises(ValueError, match=r"horizon must be an integer >= 1"):
+    with pytest.raises(InputError, match=r"horizon must be an integer >= 1"):
         cls(horizon=horizon)
 
 
 @pytest.mark.parametrize("name", ["greedy", "gradient", "lqr"])
 def test_horizon_is_refused_where_it_means_nothing(name):
-    with pytest.raises(ValueError, match=rf"controller '{name}' takes no horizon"):
+    with pytest.raises(InputError, match=rf"controller '{name}' takes no horizon"):
         make_controller(name, 3)
 
 
@@ -439,7 +440,7 @@ def test_make_controller_accepts_numpy_integer_horizon():
 
 
 def test_make_controller_unknown_option_is_a_value_error():
-    with pytest.raises(ValueError, match=r"unknown option 'gain'"):
+    with pytest.raises(InputError, match=r"unknown option 'gain'"):
         make_controller("gradient", gain=3.0)
 
 
@@ -447,7 +448,7 @@ def test_make_controller_unknown_option_is_a_value_error():
 @pytest.mark.parametrize("key", ["k_v", "k_omega"])
 def test_bearing_gradient_refuses_bad_gains(key, bad):
     """Regression: k_v='a' was a TypeError and k_v=inf gave nonfinite_input at every step."""
-    with pytest.raises(ValueError, match=rf"BearingGradient: {key} must be a finite positive"):
+    with pytest.raises(InputError, match=rf"BearingGradient: {key} must be a finite positive"):
         BearingGradient(**{key: bad})
 
 
@@ -481,7 +482,7 @@ def test_simulate_rejects_bad_run_settings(kwargs, pattern):
     """Before the fix a NaN min_separation stopped every run at step 0 as a 'collision', and a NaN
     stop_tol was silently never met."""
     s = sc.Scenario(**small_kwargs())
-    with pytest.raises(ValueError, match=pattern):
+    with pytest.raises(InputError, match=pattern):
         simulate(s, BearingGradient(), **kwargs)
 
 
@@ -644,7 +645,7 @@ BAD_CALLS = [
 
 @pytest.mark.parametrize(("what", "call", "pattern"), BAD_CALLS, ids=[c[0] for c in BAD_CALLS])
 def test_public_functions_raise_clear_value_errors(what, call, pattern):
-    with pytest.raises(ValueError, match=pattern):
+    with pytest.raises(InputError, match=pattern):
         call()
 
 
@@ -1582,7 +1583,7 @@ def test_huge_toml_integers_are_value_errors(key):
         "positions": [[big, 0, 0]] + base.positions[1:].tolist(),
         "W1": [[big, 0, 0], [0, 1, 0], [0, 0, 1]],
     }.get(key, big)
-    with pytest.raises(ValueError, match=rf"^{key}: "):
+    with pytest.raises(InputError, match=rf"^{key}: "):
         dataclasses.replace(base, **{key: value})
 
 
@@ -1592,5 +1593,5 @@ def test_huge_sweep_stop_tol_is_a_value_error(tmp_path):
     doc = {
         "sweep": {"scenarios": ["paper-rigid"], "controllers": ["gradient"], "stop_tol": 10**400}
     }
-    with pytest.raises(ValueError, match="stop_tol"):
+    with pytest.raises(InputError, match="stop_tol"):
         config_from_dict(doc, source="s.toml", base_dir=tmp_path)

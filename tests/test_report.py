@@ -144,7 +144,7 @@ def test_report_keeps_study_runs_beside_it_to_resume(reduced_report):
 def test_missing_controller_is_listed_not_dropped(reduced_report):
     out, _, _ = reduced_report
     rows = {r["controller"]: r for r in read_csv(out / "controllers_paper.csv")}
-    assert rows["no-such-controller"]["status"].startswith("not available: ValueError")
+    assert rows["no-such-controller"]["status"].startswith("not available: InputError")
     assert rows["no-such-controller"]["final bearing error"] == ""
     _, text = pdf_text(out / "paper-reproduction.pdf")
     assert "no-such-controller" in text and "not available" in text

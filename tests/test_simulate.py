@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from trajopt import scenario as sc
 from trajopt.controllers import BearingGradient
+from trajopt.errors import InputError
 from trajopt.formation import bearing_error, relative_directions
 from trajopt.simulate import Controller, State, Trajectory, input_energy, plant_step, simulate
 
@@ -187,7 +188,7 @@ def test_zero_steps_and_bad_steps():
     tr = simulate(s, BearingGradient(), steps=0)
     assert tr.positions.shape == (1, 3, 3) and tr.v.shape == (0, 3, 3)
     assert tr.total_cost == 0.0
-    with pytest.raises(ValueError, match="steps"):
+    with pytest.raises(InputError, match="steps"):
         simulate(s, BearingGradient(), steps=-1)
     assert simulate(s, BearingGradient()).n_steps == s.steps
 

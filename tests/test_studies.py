@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from trajopt import report, studies
+from trajopt.errors import InputError
 from trajopt.scenario import random_rigid
 from trajopt.simulate import simulate
 from trajopt.studies import (
@@ -73,7 +74,7 @@ def test_near_pi_rotations_are_turned_by_nearly_pi():
     axes = Rotation.from_matrix(rel).as_rotvec()
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     assert np.min(np.abs(axes @ axes.T)[np.triu_indices(6, 1)]) < 0.99
-    with pytest.raises(ValueError, match="delta"):
+    with pytest.raises(InputError, match="delta"):
         near_pi_rotations(target.desired_rotations, rng, delta=(0.0, 0.1))
 
 
@@ -124,7 +125,7 @@ def test_ic_generator_is_reproducible_and_separates_streams():
         ic_generator(7, "random", 0).random(4).tobytes()
         != np.random.default_rng(7).random(4).tobytes()
     )
-    with pytest.raises(ValueError, match="near-zero"):
+    with pytest.raises(InputError, match="near-zero"):
         ic_generator(0, "near-zero", 0)
 
 

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 
 from trajopt import sweep
 from trajopt.controllers import CONTROLLERS, BearingGradient
+from trajopt.errors import InputError
 from trajopt.scenario import named, paper_rigid
 from trajopt.simulate import simulate
 from trajopt.sweep import (
@@ -136,28 +137,28 @@ def test_scenario_file_relative_to_config(tmp_path):
     ],
 )
 def test_config_errors_name_key_and_file(tmp_path, sweep_table, needle):
-    with pytest.raises(ValueError) as err:
+    with pytest.raises(InputError) as err:
         config_from_dict({"sweep": sweep_table}, source="study.toml", base_dir=tmp_path)
     assert needle in str(err.value)
     assert str(err.value).startswith("study.toml:")
 
 
 def test_config_file_errors(tmp_path):
-    with pytest.raises(ValueError, match="no such file"):
+    with pytest.raises(InputError, match="no such file"):
         load_config(tmp_path / "absent.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[sweep\nscenarios = [")
-    with pytest.raises(ValueError, match=r"bad\.toml: malformed TOML"):
+    with pytest.raises(InputError, match=r"bad\.toml: malformed TOML"):
         load_config(bad)
     other = tmp_path / "other.toml"
     other.write_text('[study]\nscenarios = ["paper"]\n')
-    with pytest.raises(ValueError, match="unknown table or key 'study'"):
+    with pytest.raises(InputError, match="unknown table or key 'study'"):
         load_config(other)
     broken = tmp_path / "broken.toml"
     broken.write_text("positions = [[0.0, 0.0, 0.0]]\n")
     ref = tmp_path / "ref.toml"
     ref.write_text('[sweep]\nscenarios = ["broken.toml"]\ncontrollers = ["gradient"]\n')
-    with pytest.raises(ValueError, match=r"ref\.toml: key 'scenarios' item 0: .*broken\.toml"):
+    with pytest.raises(InputError, match=r"ref\.toml: key 'scenarios' item 0: .*broken\.toml"):
         load_config(ref)
 
 
@@ -469,7 +470,7 @@ def test_dask_local_cluster_gives_the_same_numbers(tmp_path):
 
 
 def test_jobs_validation():
-    with pytest.raises(ValueError, match="jobs"):
+    with pytest.raises(InputError, match="jobs"):
         run_sweep(small_config(), "unused", jobs=0)
 
 
@@ -596,5 +597,5 @@ def test_scenario_file_edited_during_a_sweep_is_not_run_under_the_old_hash(tmp_p
     spec = cfg.specs()[0]
     assert sweep.build_scenario(spec).n == 7
     paper_rigid(1).save(path)  # edited after the configuration was read
-    with pytest.raises(ValueError, match="changed since the sweep was configured"):
+    with pytest.raises(InputError, match="changed since the sweep was configured"):
         sweep.build_scenario(spec)

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
 from trajopt.lift import adjoint, basis, project
 
 Array = NDArray[np.float64]
@@ -81,7 +82,7 @@ def alignment_cost(pbar: ArrayLike, bstar: ArrayLike) -> Array:
     pbar = np.asarray(pbar, dtype=float)
     bstar = np.asarray(bstar, dtype=float)
     if pbar.shape != bstar.shape or pbar.shape[-1:] != (3,):
-        raise ValueError(
+        raise InputError(
             f"pbar and bstar need equal shapes (..., k, 3), got {pbar.shape}, {bstar.shape}"
         )
     return np.einsum("...ka,...kb->...ab", pbar, bstar)
@@ -320,26 +321,26 @@ def maximize_alignment(
     AlignmentResult
     """
     if method not in ("eig", "closed_form", "sdp"):
-        raise ValueError(f"unknown method {method!r}; use 'eig', 'closed_form' or 'sdp'")
+        raise InputError(f"unknown method {method!r}; use 'eig', 'closed_form' or 'sdp'")
     if (
         isinstance(unique_tol, bool)
         or not isinstance(unique_tol, int | float | np.floating)
         or not 0 <= unique_tol < np.inf
     ):
-        raise ValueError(f"unique_tol must be a finite number >= 0, got {unique_tol!r}")
+        raise InputError(f"unique_tol must be a finite number >= 0, got {unique_tol!r}")
     if np.iscomplexobj(C):
-        raise ValueError("maximize_alignment expects a real cost matrix C, got complex values")
+        raise InputError("maximize_alignment expects a real cost matrix C, got complex values")
     try:
         C = np.asarray(C, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"maximize_alignment expects numbers in C ({exc})") from None
+        raise InputError(f"maximize_alignment expects numbers in C ({exc})") from None
     if C.shape[-2:] != (3, 3):
-        raise ValueError(f"maximize_alignment expects C of shape (..., 3, 3), got {C.shape}")
+        raise InputError(f"maximize_alignment expects C of shape (..., 3, 3), got {C.shape}")
     if not np.all(np.isfinite(C)):
-        raise ValueError("maximize_alignment: C has non-finite entries")
+        raise InputError("maximize_alignment: C has non-finite entries")
     # A^dagger(C) adds up to four entries of C: beyond ~4e307 it overflows to inf
     if C.size and float(np.abs(C).max()) > 1e307:
-        raise ValueError(
+        raise InputError(
             f"maximize_alignment: |C| = {float(np.abs(C).max()):.3g} is too large "
             "(A^dagger(C) would overflow; rescale C, the maximiser does not change)"
         )

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import InputError
 from trajopt.scenario import sparse_rigid
 
 Array = NDArray[np.float64]
@@ -407,7 +408,7 @@ class BenchConfig:
         }
         if level in sizes:
             return cls(level=level, **sizes[level])
-        raise ValueError(f"unknown benchmark level {level!r} (full, quick, report)")
+        raise InputError(f"unknown benchmark level {level!r} (full, quick, report)")
 
 
 def run(

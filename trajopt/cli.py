@@ -1,8 +1,10 @@
 """The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep``, ``report`` and ``bench``.
 
 Bad input (a missing or malformed file, a wrong type in a TOML key, an unknown scenario or
-controller, a bad number, an unknown option) prints exactly one line ``error: ...`` on stderr and
-exits with status 2, never a traceback. Python warnings (for example a non-rigid scenario) print
+controller, a bad number, an unknown option: :class:`trajopt.errors.InputError`) prints exactly
+one line ``error: ...`` on stderr and exits with status 2, never a traceback. Any other exception
+is a fault of the program: one line ``internal error: ...`` and status 1 (``TRAJOPT_TRACEBACK=1``
+adds the traceback). Python warnings (for example a non-rigid scenario) print
 as one ``warning: ...`` line each. Ctrl-C prints ``error: interrupted`` and exits with 130; an
 interrupted sweep says how many runs finished and exits with 128 + the signal number.
 """
@@ -14,12 +16,14 @@ import importlib
 import json
 import math
 import sys
+import tomllib
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from trajopt.controllers import CONTROLLERS
+from trajopt.errors import InputError
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -557,12 +561,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("error: interrupted", file=sys.stderr)
             return 130
-        except ValueError as exc:  # ScenarioError, config errors, tomllib.TOMLDecodeError
+        except (InputError, tomllib.TOMLDecodeError) as exc:  # refused input, unreadable TOML
             print(f"error: {_one_line(str(exc))}", file=sys.stderr)
             return EXIT_USAGE
         except OSError as exc:
             print(f"error: {_one_line(_describe_os_error(exc))}", file=sys.stderr)
             return EXIT_USAGE
+        except Exception as exc:  # noqa: BLE001 - a fault of the program, not of the input
+            return _internal_error(exc)
+
+
+def _internal_error(exc: Exception) -> int:
+    """One line for an exception that is not bad input (status 1); the traceback only when
+    ``TRAJOPT_TRACEBACK=1``. Before, any ``ValueError`` raised deep inside a run (a program fault)
+    was reported as bad input with status 2."""
+    import os
+
+    if os.environ.get("TRAJOPT_TRACEBACK") == "1":
+        import traceback
+
+        traceback.print_exception(exc, file=sys.stderr)
+    where = ""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    if tb is not None:
+        where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}"
+    print(
+        f"internal error: {type(exc).__name__}{where}: {_one_line(str(exc))} (a fault of "
+        "trajopt or a library under it, not of the input; TRAJOPT_TRACEBACK=1 prints the "
+        "traceback)",
+        file=sys.stderr,
+    )
+    return EXIT_FAILURE
 
 
 if __name__ == "__main__":

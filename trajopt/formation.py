@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
 from trajopt.lie import hat
 
 Array = NDArray[np.float64]
@@ -48,19 +49,19 @@ def as_edges(edges: ArrayLike) -> Edges:
     try:
         e = np.asarray(edges)
     except (TypeError, ValueError) as exc:  # ragged nested lists
-        raise ValueError(f"edges must be an (m, 2) array of agent indices ({exc})") from None
+        raise InputError(f"edges must be an (m, 2) array of agent indices ({exc})") from None
     if e.size == 0:
         return np.zeros((0, 2), dtype=int)
     if e.ndim != 2 or e.shape[1] != 2:
-        raise ValueError(f"edges must have shape (m, 2), got {e.shape}")
+        raise InputError(f"edges must have shape (m, 2), got {e.shape}")
     if np.issubdtype(e.dtype, np.integer):
         return e.astype(int)
     if e.dtype.kind != "f":
-        raise ValueError(f"edges must hold integer agent indices, got dtype {e.dtype}")
+        raise InputError(f"edges must hold integer agent indices, got dtype {e.dtype}")
     bad = ~(np.isfinite(e) & (np.mod(e, 1) == 0) & (np.abs(e) <= 2.0**53))
     if np.any(bad):
         r = int(np.argwhere(bad)[0][0])
-        raise ValueError(f"edges must hold integer agent indices, got row {r} = {e[r].tolist()}")
+        raise InputError(f"edges must hold integer agent indices, got row {r} = {e[r].tolist()}")
     return e.astype(int)
 
 
@@ -73,7 +74,7 @@ def check_edge_indices(e: Edges, n: int) -> None:
         for i, j in e.tolist():
             for a in (i, j):
                 if not 0 <= a < n:
-                    raise ValueError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
+                    raise InputError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
 
 
 #: Up to this team size every pair of agents is kept apart by the MPCs; beyond it the measured
@@ -101,7 +102,7 @@ def guarded_pairs(n: int, edges: ArrayLike, all_pairs_max: int = ALL_PAIRS_MAX_A
 def _positions(positions: ArrayLike) -> Array:
     p = np.asarray(positions, dtype=float)
     if p.ndim < 2 or p.shape[-1] != 3:
-        raise ValueError(f"positions must have shape (..., n, 3), got {p.shape}")
+        raise InputError(f"positions must have shape (..., n, 3), got {p.shape}")
     return p
 
 
@@ -109,13 +110,13 @@ def _rotations(rotations: ArrayLike, p: Array) -> Array:
     R = np.asarray(rotations, dtype=float)
     n = p.shape[-2]
     if R.ndim < 3 or R.shape[-3:] != (n, 3, 3):
-        raise ValueError(
+        raise InputError(
             f"rotations must have shape (..., {n}, 3, 3) like positions, got {R.shape}"
         )
     try:
         np.broadcast_shapes(p.shape[:-2], R.shape[:-3])
     except ValueError:
-        raise ValueError(
+        raise InputError(
             f"positions {p.shape} and rotations {R.shape} have incompatible leading axes"
         ) from None
     return R
@@ -195,7 +196,7 @@ def bearing_error(
     b = bearings(positions, rotations, edges)
     d = np.asarray(desired, dtype=float)
     if d.shape[-2:] != b.shape[-2:]:
-        raise ValueError(f"desired bearings must have shape ({b.shape[-2]}, 3), got {d.shape}")
+        raise InputError(f"desired bearings must have shape ({b.shape[-2]}, 3), got {d.shape}")
     diff = d - b
     return 0.5 * np.sum(diff * diff, axis=(-2, -1))
 
@@ -208,15 +209,15 @@ def rigidity_matrix(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike
     p, e = _graph(positions, edges)
     R = _rotations(rotations, p)
     if p.ndim != 2 or R.ndim != 3:
-        raise ValueError(f"rigidity_matrix takes one configuration, got positions {p.shape}")
+        raise InputError(f"rigidity_matrix takes one configuration, got positions {p.shape}")
     n = p.shape[0]
     m = len(e)
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
-        raise ValueError("rigidity_matrix: positions and rotations must be finite")
+        raise InputError("rigidity_matrix: positions and rotations must be finite")
     g, dist = relative_directions(p, e)
     for (i, j), d in zip(e.tolist(), dist, strict=True):
         if not d > 0:
-            raise ValueError(
+            raise InputError(
                 f"edge ({i}, {j}) joins coincident agents {i} and {j}: no bearing is defined"
             )
     b = bearings(p, R, e)
@@ -240,7 +241,7 @@ def trivial_motions(positions: ArrayLike, rotations: ArrayLike) -> Array:
     p = _positions(positions)
     R = _rotations(rotations, p)
     if p.ndim != 2 or R.ndim != 3:
-        raise ValueError(f"trivial_motions takes one configuration, got positions {p.shape}")
+        raise InputError(f"trivial_motions takes one configuration, got positions {p.shape}")
     n = p.shape[0]
     c = p.mean(axis=0)
     cols = []
@@ -312,7 +313,7 @@ def rigidity_report(
         or not isinstance(rtol, int | float | np.floating)
         or not 0 <= rtol < 1
     ):
-        raise ValueError(f"rtol must be a number in [0, 1), got {rtol!r}")
+        raise InputError(f"rtol must be a number in [0, 1), got {rtol!r}")
     p, e = _graph(positions, edges)
     n = p.shape[-2]
     B = rigidity_matrix(p, rotations, e)

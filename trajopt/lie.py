@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
+
 Array = NDArray[np.float64]
 
 #: Below this angle (rad) the trigonometric coefficients are evaluated by their Taylor series.
@@ -35,7 +37,7 @@ def hat(w: ArrayLike) -> Array:
     """
     w = np.asarray(w, dtype=float)
     if w.shape[-1:] != (3,):
-        raise ValueError(f"hat expects shape (..., 3), got {w.shape}")
+        raise InputError(f"hat expects shape (..., 3), got {w.shape}")
     out = np.zeros(w.shape[:-1] + (3, 3))
     out[..., 0, 1] = -w[..., 2]
     out[..., 0, 2] = w[..., 1]
@@ -59,7 +61,7 @@ def vee(W: ArrayLike) -> Array:
     """
     W = np.asarray(W, dtype=float)
     if W.shape[-2:] != (3, 3):
-        raise ValueError(f"vee expects shape (..., 3, 3), got {W.shape}")
+        raise InputError(f"vee expects shape (..., 3, 3), got {W.shape}")
     return 0.5 * np.stack(
         [W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
         axis=-1,
@@ -93,7 +95,7 @@ def exp_so3(w: ArrayLike) -> Array:
     """
     w = np.asarray(w, dtype=float)
     if w.shape[-1:] != (3,):
-        raise ValueError(f"exp_so3 expects shape (..., 3), got {w.shape}")
+        raise InputError(f"exp_so3 expects shape (..., 3), got {w.shape}")
     theta = np.linalg.norm(w, axis=-1)
     a, b = _rodrigues_coefficients(theta)
     K = hat(w)
@@ -127,7 +129,7 @@ def log_so3(R: ArrayLike) -> Array:
     """
     R = np.asarray(R, dtype=float)
     if R.shape[-2:] != (3, 3):
-        raise ValueError(f"log_so3 expects shape (..., 3, 3), got {R.shape}")
+        raise InputError(f"log_so3 expects shape (..., 3, 3), got {R.shape}")
     theta = rotation_angle(R)
     v = vee(R)  # = sin(theta) * axis
     small = theta < SMALL_ANGLE
@@ -162,9 +164,9 @@ def project_to_so3(M: ArrayLike) -> Array:
     """
     M = np.asarray(M, dtype=float)
     if M.shape[-2:] != (3, 3):
-        raise ValueError(f"project_to_so3 expects shape (..., 3, 3), got {M.shape}")
+        raise InputError(f"project_to_so3 expects shape (..., 3, 3), got {M.shape}")
     if not np.all(np.isfinite(M)):
-        raise ValueError("project_to_so3: M has non-finite entries")
+        raise InputError("project_to_so3: M has non-finite entries")
     U, _, Vt = np.linalg.svd(M)
     d = np.sign(np.linalg.det(U @ Vt))
     d = np.where(d == 0, 1.0, d)
@@ -187,10 +189,10 @@ def quaternion_to_rotation(q: ArrayLike) -> Array:
     """
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (4,):
-        raise ValueError(f"quaternion_to_rotation expects shape (..., 4), got {q.shape}")
+        raise InputError(f"quaternion_to_rotation expects shape (..., 4), got {q.shape}")
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm == 0):
-        raise ValueError("quaternion_to_rotation: the zero quaternion is not a rotation")
+        raise InputError("quaternion_to_rotation: the zero quaternion is not a rotation")
     q = q / norm
     w, x, y, z = (q[..., k] for k in range(4))
     return np.stack(
@@ -225,7 +227,7 @@ def geodesic_distance(R1: ArrayLike, R2: ArrayLike) -> Array:
     R1 = np.asarray(R1, dtype=float)
     R2 = np.asarray(R2, dtype=float)
     if R1.shape[-2:] != (3, 3) or R2.shape[-2:] != (3, 3):
-        raise ValueError(f"geodesic_distance expects (..., 3, 3) pairs, got {R1.shape}, {R2.shape}")
+        raise InputError(f"geodesic_distance expects (..., 3, 3) pairs, got {R1.shape}, {R2.shape}")
     return rotation_angle(np.swapaxes(R1, -1, -2) @ R2)
 
 
@@ -245,7 +247,7 @@ def pose(R: ArrayLike, t: ArrayLike) -> Array:
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
     if R.shape[-2:] != (3, 3) or t.shape[-1:] != (3,):
-        raise ValueError(f"pose expects R (..., 3, 3) and t (..., 3), got {R.shape}, {t.shape}")
+        raise InputError(f"pose expects R (..., 3, 3) and t (..., 3), got {R.shape}, {t.shape}")
     shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
     T = np.zeros(shape + (4, 4))
     T[..., :3, :3] = R
@@ -263,7 +265,7 @@ def se3_inverse(T: ArrayLike) -> Array:
     """Pose inverse ``[[R^T, -R^T t], [0, 1]]``."""
     T = np.asarray(T, dtype=float)
     if T.shape[-2:] != (4, 4):
-        raise ValueError(f"se3_inverse expects shape (..., 4, 4), got {T.shape}")
+        raise InputError(f"se3_inverse expects shape (..., 4, 4), got {T.shape}")
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
@@ -285,7 +287,7 @@ def so3_left_jacobian(w: ArrayLike) -> Array:
     """Left Jacobian ``V(w) = I + b hat(w) + c hat(w)^2`` of SO(3) (Barfoot eq. 7.77a)."""
     w = np.asarray(w, dtype=float)
     if w.shape[-1:] != (3,):
-        raise ValueError(f"so3_left_jacobian expects shape (..., 3), got {w.shape}")
+        raise InputError(f"so3_left_jacobian expects shape (..., 3), got {w.shape}")
     b, c = _left_jacobian_coefficients(np.linalg.norm(w, axis=-1))
     K = hat(w)
     return np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
@@ -298,7 +300,7 @@ def se3_exp(xi: ArrayLike) -> Array:
     """
     xi = np.asarray(xi, dtype=float)
     if xi.shape[-1:] != (6,):
-        raise ValueError(f"se3_exp expects shape (..., 6), got {xi.shape}")
+        raise InputError(f"se3_exp expects shape (..., 6), got {xi.shape}")
     rho, phi = xi[..., :3], xi[..., 3:]
     t = np.einsum("...ij,...j->...i", so3_left_jacobian(phi), rho)
     return pose(exp_so3(phi), t)
@@ -312,7 +314,7 @@ def se3_log(T: ArrayLike) -> Array:
     """
     T = np.asarray(T, dtype=float)
     if T.shape[-2:] != (4, 4):
-        raise ValueError(f"se3_log expects shape (..., 4, 4), got {T.shape}")
+        raise InputError(f"se3_log expects shape (..., 4, 4), got {T.shape}")
     phi = log_so3(T[..., :3, :3])
     theta = np.linalg.norm(phi, axis=-1)
     small = theta < SMALL_ANGLE

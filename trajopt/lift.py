@@ -27,6 +27,8 @@ from functools import cache, reduce
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
+
 Array = NDArray[np.float64]
 
 SIGMA0 = np.eye(2)
@@ -71,9 +73,9 @@ def basis(n: int = 3) -> Array:
     ndarray, shape (n, n, m, m) with ``m = 2**(n-1)``; ``basis(n)[i, j]`` is ``A_{i+1, j+1}``.
     """
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
-        raise ValueError(f"basis(n) needs an integer n >= 2, got {n!r}")
+        raise InputError(f"basis(n) needs an integer n >= 2, got {n!r}")
     if n > MAX_N:
-        raise ValueError(
+        raise InputError(
             f"basis(n) is limited to n <= {MAX_N} (the lift has size 2^(n-1) = {2 ** (n - 1)})"
         )
     return _basis(int(n))
@@ -82,7 +84,7 @@ def basis(n: int = 3) -> Array:
 def _n_from_lift_size(m: int) -> int:
     n = int(round(np.log2(m))) + 1 if m >= 2 else 0
     if m < 2 or 2 ** (n - 1) != m:
-        raise ValueError(f"lift matrices must be 2^(n-1) x 2^(n-1) with n >= 2, got size {m}")
+        raise InputError(f"lift matrices must be 2^(n-1) x 2^(n-1) with n >= 2, got size {m}")
     return n
 
 
@@ -99,7 +101,7 @@ def project(Z: ArrayLike) -> Array:
     """
     Z = np.asarray(Z, dtype=float)
     if Z.ndim < 2 or Z.shape[-1] != Z.shape[-2]:
-        raise ValueError(f"project expects square matrices (..., m, m), got {Z.shape}")
+        raise InputError(f"project expects square matrices (..., m, m), got {Z.shape}")
     n, m = _n_from_lift_size(Z.shape[-1]), Z.shape[-1]
     # one BLAS product over the batch: (N, m^2) @ (m^2, n^2), the basis flattened
     flat = Z.reshape(-1, m * m) @ basis(n).reshape(n * n, m * m).T
@@ -119,7 +121,7 @@ def adjoint(Y: ArrayLike) -> Array:
     """
     Y = np.asarray(Y, dtype=float)
     if Y.ndim < 2 or Y.shape[-1] != Y.shape[-2] or Y.shape[-1] < 2:
-        raise ValueError(f"adjoint expects square matrices (..., n, n), n >= 2, got {Y.shape}")
+        raise InputError(f"adjoint expects square matrices (..., n, n), n >= 2, got {Y.shape}")
     n = Y.shape[-1]
     B = basis(n)
     m = B.shape[-1]
@@ -144,7 +146,7 @@ def lift_of(X: ArrayLike) -> Array:
     """
     X = np.asarray(X, dtype=float)
     if X.shape[-2:] != (3, 3):
-        raise ValueError(f"lift_of is defined for 3 x 3 matrices only, got {X.shape}")
+        raise InputError(f"lift_of is defined for 3 x 3 matrices only, got {X.shape}")
     return (np.eye(4) + adjoint(X)) / 4.0
 
 
@@ -168,7 +170,7 @@ def in_conv_son(X: ArrayLike, tol: float = 1e-6) -> bool:
 
     X = np.asarray(X, dtype=float)
     if X.ndim != 2 or X.shape[0] != X.shape[1] or X.shape[0] < 2:
-        raise ValueError(f"in_conv_son expects one n x n matrix with n >= 2, got {X.shape}")
+        raise InputError(f"in_conv_son expects one n x n matrix with n >= 2, got {X.shape}")
     n = X.shape[0]
     m = 2 ** (n - 1)
     B = basis(n).reshape(n * n, m * m)
@@ -197,12 +199,12 @@ def rotation_from_unit_vector(q: ArrayLike) -> Array:
     """
     q = np.asarray(q, dtype=float)
     if q.ndim < 1 or q.shape[-1] not in (2, 4):
-        raise ValueError(
+        raise InputError(
             f"rotation_from_unit_vector needs q of length 2 (SO(2)) or 4 (SO(3)), got {q.shape}; "
             "rank-one lifts do not map into SO(n) for n >= 4"
         )
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm == 0):
-        raise ValueError("rotation_from_unit_vector needs a nonzero vector")
+        raise InputError("rotation_from_unit_vector needs a nonzero vector")
     q = q / norm
     return project(q[..., :, None] * q[..., None, :])

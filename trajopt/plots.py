@@ -27,6 +27,8 @@ import numpy as np
 from matplotlib.figure import Figure, SubFigure
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
+
 if TYPE_CHECKING:  # pragma: no cover
     from mpl_toolkits.mplot3d import Axes3D
 
@@ -62,7 +64,7 @@ def similarity_align(source: ArrayLike, target: ArrayLike) -> tuple[float, Array
     X = np.asarray(source, dtype=float)
     Y = np.asarray(target, dtype=float)
     if X.shape != Y.shape or X.ndim != 2 or X.shape[1] != 3:
-        raise ValueError(f"similarity_align needs two (n, 3) arrays, got {X.shape}, {Y.shape}")
+        raise InputError(f"similarity_align needs two (n, 3) arrays, got {X.shape}, {Y.shape}")
     mx, my = X.mean(axis=0), Y.mean(axis=0)
     Xc, Yc = X - mx, Y - my
     var_x = float(np.sum(Xc * Xc)) / len(X)
@@ -181,10 +183,10 @@ def plot_formation(
 
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"positions: expected shape (n, 3), got {p.shape}")
+        raise InputError(f"positions: expected shape (n, 3), got {p.shape}")
     e = _edge_array(edges)
     if len(e) and (e.min() < 0 or e.max() >= len(p)):
-        raise ValueError(f"edges: agent index out of range 0..{len(p) - 1}")
+        raise InputError(f"edges: agent index out of range 0..{len(p) - 1}")
     ax3d.scatter(p[:, 0], p[:, 1], p[:, 2], color=color, s=28, label=label, depthshade=False)
     if agent_labels:
         for k, (x, y, z) in enumerate(p):
@@ -207,7 +209,7 @@ def plot_formation(
     if rotations is not None:
         R = np.asarray(rotations, dtype=float)
         if R.shape != (len(p), 3, 3):
-            raise ValueError(f"rotations: expected shape ({len(p)}, 3, 3), got {R.shape}")
+            raise InputError(f"rotations: expected shape ({len(p)}, 3, 3), got {R.shape}")
         scale = _auto_triad_scale(p, e) if triad_scale is None else float(triad_scale)
         tips = p[:, None, :] + scale * np.swapaxes(R, 1, 2)  # tips[i, c] = p_i + scale R_i[:, c]
         segs = [(p[i], tips[i, c]) for i in range(len(p)) for c in range(3)]
@@ -252,7 +254,7 @@ def figure_formation(
     Figure (or the given subfigure) with one 3D axes per panel.
     """
     if desired is None and final is None:
-        raise ValueError("figure_formation needs a desired or a final formation")
+        raise InputError("figure_formation needs a desired or a final formation")
     panels = 2 if (desired is not None and final is not None) else 1
     size = (6.0, 5.0) if panels == 1 else ((6.0, 10.0) if vertical else (12.0, 5.5))
     fig = _new_figure(fig, size)
@@ -340,10 +342,10 @@ def figure_timeseries(
     Figure (or the given subfigure).
     """
     if quantity not in QUANTITIES:
-        raise ValueError(f"unknown quantity {quantity!r} (choose {', '.join(QUANTITIES)})")
+        raise InputError(f"unknown quantity {quantity!r} (choose {', '.join(QUANTITIES)})")
     trs = list(trajectories)
     if not trs:
-        raise ValueError("figure_timeseries needs at least one trajectory")
+        raise InputError("figure_timeseries needs at least one trajectory")
     if quantity == "error":
         fig = _new_figure(fig, (8.0, 4.0))
         _, height = _size_inches(fig)
@@ -423,7 +425,7 @@ def save_trajectory_figures(
     """
     trs = list(trajectories)
     if not trs:
-        raise ValueError("save_trajectory_figures needs at least one trajectory")
+        raise InputError("save_trajectory_figures needs at least one trajectory")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     desired = scenario.target_configuration()

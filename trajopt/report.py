@@ -53,6 +53,7 @@ from matplotlib.figure import Figure, SubFigure
 from numpy.typing import NDArray
 
 import trajopt
+from trajopt.errors import InputError
 from trajopt.jsonio import atomic_write_text, write_json
 from trajopt.sweep import SweepInterrupted
 
@@ -213,7 +214,7 @@ class Table:
     def __post_init__(self) -> None:
         for k, row in enumerate(self.rows):
             if len(row) != len(self.columns):
-                raise ValueError(
+                raise InputError(
                     f"table '{self.title}': row {k} has {len(row)} values for "
                     f"{len(self.columns)} columns"
                 )

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import InputError
 from trajopt.formation import as_edges, bearings, relative_directions, rigidity_report
 from trajopt.lie import random_rotation
 
@@ -38,7 +39,7 @@ UNIT_TOL = 1e-6
 DEFAULT_WEIGHT = 0.01
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """Invalid scenario data; the message names the item at fault."""
 
 

@@ -28,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import InputError
 from trajopt.formation import bearing_error, relative_directions
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3
@@ -231,19 +232,19 @@ def simulate(
     """
     steps = scenario.steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
-        raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
+        raise InputError(f"steps must be a non-negative integer, got {steps!r}")
     if stop_tol is not None and (
         isinstance(stop_tol, bool)
         or not isinstance(stop_tol, int | float | np.floating | np.integer)
         or not stop_tol >= 0
     ):
-        raise ValueError(f"stop_tol must be None or a number >= 0, got {stop_tol!r}")
+        raise InputError(f"stop_tol must be None or a number >= 0, got {stop_tol!r}")
     if (
         isinstance(min_separation, bool)
         or not isinstance(min_separation, int | float | np.floating | np.integer)
         or not 0 <= min_separation < 1
     ):
-        raise ValueError(f"min_separation must be a number in [0, 1), got {min_separation!r}")
+        raise InputError(f"min_separation must be a number in [0, 1), got {min_separation!r}")
     n = scenario.n
     eps = scenario.step
     p = scenario.positions.copy()
@@ -271,7 +272,7 @@ def simulate(
             w = np.asarray(w, dtype=float)
             info = dict(info)
             if v.shape != (n, 3) or w.shape != (n, 3):
-                raise ValueError(f"controller returned shapes {v.shape}, {w.shape}; want ({n}, 3)")
+                raise InputError(f"controller returned shapes {v.shape}, {w.shape}; want ({n}, 3)")
             status = str(info.get("status", "optimal"))
             if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
                 status, v, w = "nonfinite_input", np.zeros((n, 3)), np.zeros((n, 3))

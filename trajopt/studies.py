@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import InputError
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3, random_rotation, rotation_angle
 from trajopt.provenance import code_fingerprint
@@ -108,7 +109,7 @@ def near_pi_rotations(
     """
     lo, hi = delta
     if not 0 < lo <= hi < math.pi:
-        raise ValueError(f"delta must satisfy 0 < lo <= hi < pi, got {delta!r}")
+        raise InputError(f"delta must satisfy 0 < lo <= hi < pi, got {delta!r}")
     Rd = np.asarray(desired_rotations, dtype=float)
     n = Rd.shape[0]
     d = rng.uniform(lo, hi, n)
@@ -133,9 +134,9 @@ def near_collinear_positions(
     ``(1 - 2 jitter) length / (n - 1) - 2 offset`` apart.
     """
     if n < 2:
-        raise ValueError(f"n must be >= 2, got {n}")
+        raise InputError(f"n must be >= 2, got {n}")
     if not 0 <= jitter < 0.5:
-        raise ValueError(f"jitter must be in [0, 0.5), got {jitter}")
+        raise InputError(f"jitter must be in [0, 0.5), got {jitter}")
     c = np.zeros(3) if center is None else np.asarray(center, dtype=float)
     u = random_axes(rng, 1)[0]
     e1 = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
@@ -179,7 +180,7 @@ def initial_condition(
     :data:`MIN_START_DISTANCE` apart.
     """
     if target.desired_positions is None:
-        raise ValueError(f"scenario '{target.name}' has no desired_positions")
+        raise InputError(f"scenario '{target.name}' has no desired_positions")
     Pd = target.desired_positions
     n = target.n
     Rd = (
@@ -193,7 +194,7 @@ def initial_condition(
             return P, random_rotation(rng, n)
         return P, near_pi_rotations(Rd, rng)
     if ic_class not in ("random", "near-pi"):
-        raise ValueError(f"unknown initial-condition class '{ic_class}' (choose {IC_CLASSES})")
+        raise InputError(f"unknown initial-condition class '{ic_class}' (choose {IC_CLASSES})")
     lo = Pd.min(axis=0)
     width = np.maximum(Pd.max(axis=0) - lo, 3.0)
     for _ in range(1000):
@@ -204,7 +205,7 @@ def initial_condition(
         if _min_distance(P) >= MIN_START_DISTANCE:
             break
     else:  # pragma: no cover - needs an absurdly crowded target
-        raise ValueError(f"no separated initial positions found for '{target.name}'")
+        raise InputError(f"no separated initial positions found for '{target.name}'")
     R = random_rotation(rng, n) if ic_class == "random" else near_pi_rotations(Rd, rng)
     return P, R
 
@@ -218,7 +219,7 @@ def ic_generator(seed: int, ic_class: str, index: int) -> np.random.Generator:
     are padding in numpy's SeedSequence).
     """
     if ic_class not in IC_CLASSES:
-        raise ValueError(f"unknown initial-condition class '{ic_class}' (choose {IC_CLASSES})")
+        raise InputError(f"unknown initial-condition class '{ic_class}' (choose {IC_CLASSES})")
     key = (IC_CLASSES.index(ic_class), int(index))
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=key))
 
@@ -285,7 +286,7 @@ def build_scenario(run: StudyRun) -> Scenario:
     if run.ic is None:
         return base
     if run.index is None or run.ic_seed is None:
-        raise ValueError(f"run {run.id}: a Monte Carlo run needs index and ic_seed")
+        raise InputError(f"run {run.id}: a Monte Carlo run needs index and ic_seed")
     rng = ic_generator(run.ic_seed, run.ic, run.index)
     P, R = initial_condition(base, run.ic, rng)
     return dataclasses.replace(

@@ -81,6 +81,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.controllers import CONTROLLERS
+from trajopt.errors import InputError
 from trajopt.jsonio import TMP_SUFFIX, atomic_write_text, jsonable
 from trajopt.provenance import code_fingerprint
 
@@ -245,19 +246,19 @@ def _list_of(
         return None
     val = d[key]
     if not isinstance(val, list):
-        raise ValueError(f"{where}: key '{key}' must be a list, got {_type_name(val)}")
+        raise InputError(f"{where}: key '{key}' must be a list, got {_type_name(val)}")
     if not val:
-        raise ValueError(f"{where}: key '{key}' is an empty list")
+        raise InputError(f"{where}: key '{key}' is an empty list")
     seen = set()
     for k, item in enumerate(val):
         if isinstance(item, bool) or not isinstance(item, kind):
-            raise ValueError(
+            raise InputError(
                 f"{where}: key '{key}' item {k} must be {kind.__name__}, got {_type_name(item)}"
             )
         if check is not None:
             check(item, k)
         if item in seen:
-            raise ValueError(f"{where}: key '{key}' repeats {item!r}")
+            raise InputError(f"{where}: key '{key}' repeats {item!r}")
         seen.add(item)
     return tuple(val)
 
@@ -271,34 +272,34 @@ def config_from_dict(
     """
     where = source
     if not isinstance(d, dict):
-        raise ValueError(f"{where}: expected a TOML document with a [sweep] table")
+        raise InputError(f"{where}: expected a TOML document with a [sweep] table")
     for key in d:
         if key != "sweep":
-            raise ValueError(f"{where}: unknown table or key '{key}' (expected [sweep])")
+            raise InputError(f"{where}: unknown table or key '{key}' (expected [sweep])")
     if "sweep" not in d:
-        raise ValueError(f"{where}: missing [sweep] table")
+        raise InputError(f"{where}: missing [sweep] table")
     s = d["sweep"]
     if not isinstance(s, dict):
-        raise ValueError(f"{where}: 'sweep' must be a table, got {_type_name(s)}")
+        raise InputError(f"{where}: 'sweep' must be a table, got {_type_name(s)}")
     for key in s:
         if key not in _CONFIG_KEYS:
             known = ", ".join(sorted(_CONFIG_KEYS))
-            raise ValueError(f"{where}: unknown key '{key}' in [sweep] (known: {known})")
+            raise InputError(f"{where}: unknown key '{key}' in [sweep] (known: {known})")
     base = Path(base_dir) if base_dir is not None else Path.cwd()
 
     name = s.get("name", scenario_label(Path(source).stem) if source else "sweep")
     if not isinstance(name, str):
-        raise ValueError(f"{where}: key 'name' must be str, got {_type_name(name)}")
+        raise InputError(f"{where}: key 'name' must be str, got {_type_name(name)}")
     if not _NAME_RE.match(name):
-        raise ValueError(f"{where}: key 'name' must use only letters, digits, '.', '_', '-'")
+        raise InputError(f"{where}: key 'name' must use only letters, digits, '.', '_', '-'")
 
     def check_scenario(v: str, k: int) -> None:
         if not v.strip():
-            raise ValueError(f"{where}: key 'scenarios' item {k} is empty")
+            raise InputError(f"{where}: key 'scenarios' item {k} is empty")
 
     scenarios = _list_of(s, "scenarios", str, where, check_scenario)
     if scenarios is None:
-        raise ValueError(f"{where}: missing key 'scenarios'")
+        raise InputError(f"{where}: missing key 'scenarios'")
     resolved: list[str] = []
     hashes: list[str | None] = []
     for k, v in enumerate(scenarios):
@@ -307,13 +308,13 @@ def config_from_dict(
             try:
                 path = (base / v).resolve()
             except (OSError, ValueError) as exc:
-                raise ValueError(f"{item}: bad path {v!r} ({exc})") from None
+                raise InputError(f"{item}: bad path {v!r} ({exc})") from None
             resolved.append(str(path))
             hashes.append(_scenario_file_hash(path, item))
             continue
         m = _RANDOM_RE.match(v)
         if v not in ("paper", "paper-rigid") and not (m and int(m.group(1)) >= 3):
-            raise ValueError(
+            raise InputError(
                 f"{where}: key 'scenarios' item {k}: unknown scenario '{v}' "
                 "(choose paper, paper-rigid, random-rigid-N with N >= 3, or a .toml file)"
             )
@@ -322,48 +323,48 @@ def config_from_dict(
 
     def check_seed(v: int, k: int) -> None:
         if v < 0:
-            raise ValueError(f"{where}: key 'seeds' item {k} must be >= 0, got {v}")
+            raise InputError(f"{where}: key 'seeds' item {k} must be >= 0, got {v}")
 
     seeds = _list_of(s, "seeds", int, where, check_seed) or (0,)
 
     def check_controller(v: str, k: int) -> None:
         if v not in CONTROLLERS:
-            raise ValueError(
+            raise InputError(
                 f"{where}: key 'controllers' item {k}: unknown controller '{v}' "
                 f"(choose {', '.join(CONTROLLERS)})"
             )
 
     controllers = _list_of(s, "controllers", str, where, check_controller)
     if controllers is None:
-        raise ValueError(f"{where}: missing key 'controllers'")
+        raise InputError(f"{where}: missing key 'controllers'")
 
     def check_horizon(v: int, k: int) -> None:
         if v < 1:
-            raise ValueError(f"{where}: key 'horizons' item {k} must be >= 1, got {v}")
+            raise InputError(f"{where}: key 'horizons' item {k} must be >= 1, got {v}")
 
     horizons = _list_of(s, "horizons", int, where, check_horizon)
 
     steps = s.get("steps")
     if steps is not None:
         if isinstance(steps, bool) or not isinstance(steps, int):
-            raise ValueError(f"{where}: key 'steps' must be int, got {_type_name(steps)}")
+            raise InputError(f"{where}: key 'steps' must be int, got {_type_name(steps)}")
         if steps < 1:
-            raise ValueError(f"{where}: key 'steps' must be >= 1, got {steps}")
+            raise InputError(f"{where}: key 'steps' must be >= 1, got {steps}")
     stop_tol = s.get("stop_tol")
     if stop_tol is not None:
         if isinstance(stop_tol, bool) or not isinstance(stop_tol, int | float):
-            raise ValueError(
+            raise InputError(
                 f"{where}: key 'stop_tol' must be a number, got {_type_name(stop_tol)}"
             )
         try:
             stop_tol = float(stop_tol)
         except OverflowError:
-            raise ValueError(f"{where}: key 'stop_tol' is too large for a float") from None
+            raise InputError(f"{where}: key 'stop_tol' is too large for a float") from None
         if not (math.isfinite(stop_tol) and stop_tol >= 0):
-            raise ValueError(f"{where}: key 'stop_tol' must be finite and >= 0, got {stop_tol}")
+            raise InputError(f"{where}: key 'stop_tol' must be finite and >= 0, got {stop_tol}")
     save = s.get("save_trajectories", False)
     if not isinstance(save, bool):
-        raise ValueError(
+        raise InputError(
             f"{where}: key 'save_trajectories' must be true or false, got {_type_name(save)}"
         )
     cfg = SweepConfig(
@@ -381,7 +382,7 @@ def config_from_dict(
     ids = Counter(spec.id for spec in cfg.specs())
     dup = [i for i, c in ids.items() if c > 1]
     if dup:
-        raise ValueError(f"{where}: key 'scenarios': two scenario files give the same id {dup[0]}")
+        raise InputError(f"{where}: key 'scenarios': two scenario files give the same id {dup[0]}")
     return cfg
 
 
@@ -391,13 +392,13 @@ def _scenario_file_hash(path: Path, where: str) -> str:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise ValueError(f"{where}: no such scenario file {path}") from None
+        raise InputError(f"{where}: no such scenario file {path}") from None
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{where}: cannot read {path} ({exc})") from None
+        raise InputError(f"{where}: cannot read {path} ({exc})") from None
     try:
         load(path)  # validate now rather than in every run
     except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
+        raise InputError(f"{where}: {exc}") from None
     return hashlib.sha256(data).hexdigest()
 
 
@@ -407,15 +408,15 @@ def load_config(path: str | Path) -> SweepConfig:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
+        raise InputError(f"{path}: no such file") from None
     except IsADirectoryError:
-        raise ValueError(f"{path}: is a directory, expected a TOML file") from None
+        raise InputError(f"{path}: is a directory, expected a TOML file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read ({exc})") from None
+        raise InputError(f"{path}: cannot read ({exc})") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: malformed TOML ({exc})") from None
+        raise InputError(f"{path}: malformed TOML ({exc})") from None
     return config_from_dict(doc, source=str(path), base_dir=path.resolve().parent)
 
 
@@ -432,7 +433,7 @@ def build_scenario(spec: RunSpec):
                 now = hashlib.sha256(Path(spec.scenario).read_bytes()).hexdigest()
                 if now != spec.scenario_sha256:
                     # the run's spec (and its result file) would name the old contents
-                    raise ValueError(
+                    raise InputError(
                         f"scenario file {spec.scenario} changed since the sweep was configured "
                         "(its SHA-256 differs); run the sweep again to pick up the new file"
                     )
@@ -729,7 +730,7 @@ def run_sweep(
         sweep holds the output directory.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
-        raise ValueError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
+        raise InputError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
     out = Path("sweeps") / config.name if out_dir is None else Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
@@ -974,11 +975,11 @@ def run_tasks(
     """
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
-        raise ValueError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
+        raise InputError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
     ids = Counter(t.id for t in tasks)
     dup = [i for i, c in ids.items() if c > 1]
     if dup:
-        raise ValueError(f"run_tasks: task id {dup[0]!r} appears {ids[dup[0]]} times")
+        raise InputError(f"run_tasks: task id {dup[0]!r} appears {ids[dup[0]]} times")
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     with _exclusive(out):

@@ -12,6 +12,7 @@ import numbers
 from typing import Any
 
 from trajopt.controllers.gradient import BearingGradient
+from trajopt.errors import InputError
 
 __all__ = [
     "BearingGradient",
@@ -51,13 +52,13 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
     controller does not take raises ``ValueError`` naming the controller and the option.
     """
     if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
+        raise InputError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
     if horizon is not None:
         if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+            raise InputError(f"horizon must be an integer >= 1, got {horizon!r}")
         horizon = int(horizon)
         if name not in ("mpc", "ipopt"):
-            raise ValueError(f"controller '{name}' takes no horizon")
+            raise InputError(f"controller '{name}' takes no horizon")
         options["horizon"] = horizon
     cls = {
         "greedy": "GreedyRelaxation",
@@ -74,5 +75,5 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
         for key in options:
             if key not in params:
                 known = ", ".join(k for k in params if k != "self") or "none"
-                raise ValueError(f"controller '{name}': unknown option '{key}' (options: {known})")
+                raise InputError(f"controller '{name}': unknown option '{key}' (options: {known})")
     return ctor(**options)

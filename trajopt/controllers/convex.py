@@ -62,6 +62,7 @@ from numpy.typing import NDArray
 
 from trajopt.controllers import fast
 from trajopt.controllers.fast import StepData
+from trajopt.errors import InputError
 from trajopt.formation import guarded_pairs, relative_directions
 from trajopt.lie import hat, vee
 from trajopt.lift import basis, lift_of, project
@@ -207,7 +208,7 @@ def bearing_model_data(
         corr = np.einsum("keca,kec->kea", K, r)  # K^T rbar: the duplicated gradient
         np.add.at(lin, (slice(None), edges[:, 0]), corr)
     elif model != "split":
-        raise ValueError(f"unknown bearing model {model!r}")
+        raise InputError(f"unknown bearing model {model!r}")
     return lin, J, K, r
 
 
@@ -260,27 +261,27 @@ class ConvexMPC:
         backend: Literal["fast", "cvxpy"] = "fast",
     ) -> None:
         if backend not in ("fast", "cvxpy"):
-            raise ValueError(f"backend must be 'fast' or 'cvxpy', got {backend!r}")
+            raise InputError(f"backend must be 'fast' or 'cvxpy', got {backend!r}")
         self.backend = backend
         if not trust_radius > 0:
-            raise ValueError(f"trust_radius must be positive, got {trust_radius!r}")
+            raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
         self.trust_radius = float(trust_radius)
         if not 0 <= safety < 1:
-            raise ValueError(f"safety must be in [0, 1), got {safety!r}")
+            raise InputError(f"safety must be in [0, 1), got {safety!r}")
         self.safety = float(safety)
         self._d_safe = 0.0
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+            raise InputError(f"horizon must be an integer >= 1, got {horizon!r}")
         if terminal not in (None, "lqr"):
-            raise ValueError(f"terminal must be None or 'lqr', got {terminal!r}")
+            raise InputError(f"terminal must be None or 'lqr', got {terminal!r}")
         if coupling not in ("joint", "agent"):
-            raise ValueError(f"coupling must be 'joint' or 'agent', got {coupling!r}")
+            raise InputError(f"coupling must be 'joint' or 'agent', got {coupling!r}")
         self.horizon = int(horizon)
         self.terminal = terminal
         self.coupling = coupling
         self.fix_positions = bool(fix_positions)
         if bearing_model not in ("coupled", "joint", "split"):
-            raise ValueError(
+            raise InputError(
                 f"bearing_model must be 'coupled', 'joint' or 'split', got {bearing_model!r}"
             )
         self.bearing_model = bearing_model
@@ -290,7 +291,7 @@ class ConvexMPC:
         known = clarabel.DefaultSettings()
         for key in self.solver_options:
             if not hasattr(known, key):
-                raise ValueError(f"solver_options: unknown Clarabel setting {key!r}")
+                raise InputError(f"solver_options: unknown Clarabel setting {key!r}")
         self.scenario: Scenario | None = None
         self._program: _Program | fast.FastProgram | None = None
         self._key: tuple | None = None

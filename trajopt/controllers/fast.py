@@ -49,6 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from trajopt.errors import InputError
 from trajopt.lift import basis
 from trajopt.simulate import recordable_error
 
@@ -396,7 +397,7 @@ class FastProgram:
         import clarabel
 
         if residuals not in ("aux", "gram"):
-            raise ValueError(f"residuals must be 'aux' or 'gram', got {residuals!r}")
+            raise InputError(f"residuals must be 'aux' or 'gram', got {residuals!r}")
         self.finalized = False
         H = int(horizon)
         m = len(edges)

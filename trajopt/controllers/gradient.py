@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from trajopt.errors import InputError
 from trajopt.formation import bearings, relative_directions
 from trajopt.scenario import Scenario
 from trajopt.simulate import State
@@ -85,11 +86,11 @@ class BearingGradient:
         for key, val in (("k_v", k_v), ("k_omega", k_omega)):
             ok = isinstance(val, numbers.Real) and not isinstance(val, bool)
             if not (ok and math.isfinite(val) and val > 0):
-                raise ValueError(
+                raise InputError(
                     f"BearingGradient: {key} must be a finite positive number, got {val!r}"
                 )
         if mode not in ("gradient", "bearing-only"):
-            raise ValueError(f"mode must be 'gradient' or 'bearing-only', got {mode!r}")
+            raise InputError(f"mode must be 'gradient' or 'bearing-only', got {mode!r}")
         self.k_v = float(k_v)
         self.k_omega = float(k_omega)
         self.mode = mode

@@ -78,6 +78,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import InputError
 from trajopt.formation import as_edges, guarded_pairs, relative_directions
 from trajopt.scenario import Scenario
 from trajopt.simulate import State, plant_step
@@ -476,18 +477,18 @@ class IpoptMPC:
     ) -> None:
         for key, val in (("horizon", horizon), ("starts", starts), ("max_iter", max_iter)):
             if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
-                raise ValueError(f"{key} must be an integer >= 1, got {val!r}")
+                raise InputError(f"{key} must be an integer >= 1, got {val!r}")
         if terminal not in (None, "lqr"):
-            raise ValueError(f"terminal must be None or 'lqr', got {terminal!r}")
+            raise InputError(f"terminal must be None or 'lqr', got {terminal!r}")
         if shooting not in ("multiple", "single"):
-            raise ValueError(f"shooting must be 'multiple' or 'single', got {shooting!r}")
+            raise InputError(f"shooting must be 'multiple' or 'single', got {shooting!r}")
         for key, val in (("tol", tol), ("min_separation", min_separation)):
             if isinstance(val, bool) or not isinstance(val, int | float) or not np.isfinite(val):
-                raise ValueError(f"{key} must be a finite number, got {val!r}")
+                raise InputError(f"{key} must be a finite number, got {val!r}")
         if tol <= 0:
-            raise ValueError(f"tol must be positive, got {tol!r}")
+            raise InputError(f"tol must be positive, got {tol!r}")
         if not 0 <= min_separation < 1:
-            raise ValueError(f"min_separation must be in [0, 1), got {min_separation!r}")
+            raise InputError(f"min_separation must be in [0, 1), got {min_separation!r}")
         self.horizon = int(horizon)
         self.terminal = terminal
         self.starts = int(starts)
@@ -546,7 +547,7 @@ class IpoptMPC:
             parts.append(np.minimum(self._radius, d) ** 2)
         if prob.terminal == "lqr":
             if M is None:
-                raise ValueError("terminal='lqr' needs the terminal cost matrix M")
+                raise InputError("terminal='lqr' needs the terminal cost matrix M")
             parts.append(np.asarray(M, dtype=float).ravel(order="F"))
         return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
 

@@ -31,6 +31,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.controllers.gradient import scale_to_box
+from trajopt.errors import InputError
 from trajopt.formation import as_edges, bearings, rigidity_matrix
 from trajopt.scenario import Scenario
 from trajopt.simulate import State
@@ -171,21 +172,21 @@ def riccati(
     R = np.asarray(rotations, dtype=float)
     e = as_edges(edges)
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"positions must have shape (n, 3), got {p.shape}")
+        raise InputError(f"positions must have shape (n, 3), got {p.shape}")
     n = p.shape[0]
     if R.shape != (n, 3, 3):
-        raise ValueError(f"rotations must have shape ({n}, 3, 3), got {R.shape}")
+        raise InputError(f"rotations must have shape ({n}, 3, 3), got {R.shape}")
     if not (np.isfinite(step) and step > 0):
-        raise ValueError(f"step must be positive, got {step}")
+        raise InputError(f"step must be positive, got {step}")
     for name, Wk in (("W1", W1), ("W2", W2)):
         if np.asarray(Wk).shape != (3, 3):
-            raise ValueError(f"{name} must have shape (3, 3), got {np.asarray(Wk).shape}")
+            raise InputError(f"{name} must have shape (3, 3), got {np.asarray(Wk).shape}")
     Bt = body_rigidity_matrix(p, R, e)
     if Bt.size == 0:
-        raise ValueError("edges: no edges, the rigidity matrix is empty")
+        raise InputError("edges: no edges, the rigidity matrix is empty")
     Ul, s, Vt = np.linalg.svd(Bt, full_matrices=False)
     if s[0] <= 0 or not np.isfinite(s[0]):
-        raise ValueError("rigidity matrix is zero or non-finite at this configuration")
+        raise InputError("rigidity matrix is zero or non-finite at this configuration")
     r = int(np.sum(s > rtol * s[0]))
     U = Vt[:r].T
     Bt_pinv = U @ np.diag(1.0 / s[:r]) @ Ul[:, :r].T
@@ -254,7 +255,7 @@ class LQRBaseline:
 
     def __init__(self, schedule: Literal["current", "target"] = "current") -> None:
         if schedule not in ("current", "target"):
-            raise ValueError(f"schedule must be 'current' or 'target', got {schedule!r}")
+            raise InputError(f"schedule must be 'current' or 'target', got {schedule!r}")
         self.schedule = schedule
         self.scenario: Scenario | None = None
         self._fixed: RiccatiSolution | None = None
