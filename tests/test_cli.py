@@ -421,3 +421,29 @@ def test_program_fault_is_one_internal_error_line_not_bad_input(capsys, monkeypa
     monkeypatch.delenv("TRAJOPT_TRACEBACK")
     rc, _, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--steps", "0")
     assert rc == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1
+
+
+def test_cli_runs_blas_on_one_thread_unless_told_otherwise():
+    """Regression: only `bench` pinned BLAS; `trajopt report` and `simulate` ran it on every core,
+    where the small MPC matrices made timings swing up to 20x (LQR step 36 ms against 1.8 ms).
+    The CLI now defaults to one thread before numpy loads; a user's setting wins."""
+    code = (
+        "import os, sys; import trajopt.cli; from trajopt.provenance import blas_threads; "
+        "print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'], "
+        "blas_threads(), 'numpy' in sys.modules)"
+    )
+    base = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    }
+    out = subprocess.run([sys.executable, "-c", code], env=base, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "1", "1", "True"]
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**base, "OPENBLAS_NUM_THREADS": "2"},
+        capture_output=True,
+        text=True,
+    )
+    assert out.stdout.split() == ["2", "1", "2", "True"]

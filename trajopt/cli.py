@@ -22,8 +22,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from trajopt.controllers import CONTROLLERS
-from trajopt.errors import InputError
+from trajopt.provenance import SINGLE_THREAD_ENV, pin_blas_threads
+
+pin_blas_threads()  # before numpy loads: one BLAS thread unless the environment says otherwise
+
+from trajopt.controllers import CONTROLLERS  # noqa: E402
+from trajopt.errors import InputError  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -487,8 +491,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 #: Environment that pins BLAS/OpenMP to one thread; set before numpy loads, so ``trajopt bench``
-#: re-runs itself in a child process when the calling environment does not already have it.
-BENCH_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: re-runs itself in a child process when the calling environment asks for other values (every
+#: other command only defaults to it, :func:`trajopt.provenance.pin_blas_threads`).
+BENCH_ENV = SINGLE_THREAD_ENV
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

@@ -43,3 +43,41 @@ def code_fingerprint() -> str:
     for pkg, version in package_versions().items():
         h.update((f"{pkg}=={version}" if version else f"{pkg} missing").encode())
     return h.hexdigest()[:16]
+
+
+#: Environment that runs BLAS / OpenMP on one thread. The MPC programs are small (matrices of a
+#: few hundred rows), where BLAS threads only add overhead and noise: measured on 2 cores, an
+#: LQRBaseline step took 36 ms with the default threads and 1.8 ms with one.
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+#: Whether :func:`pin_blas_threads` ran before numpy was loaded (``None``: it never ran).
+_PINNED: bool | None = None
+
+
+def pin_blas_threads() -> bool:
+    """Default BLAS / OpenMP to one thread (:data:`SINGLE_THREAD_ENV`) for this process.
+
+    Variables already set in the environment win. The setting takes effect only when numpy is
+    not loaded yet (BLAS reads it once); returns whether it did. The command line calls it on
+    import, so that every timing it prints or writes is measured the same way.
+    """
+    import os
+    import sys
+
+    global _PINNED
+    for key, value in SINGLE_THREAD_ENV.items():
+        os.environ.setdefault(key, value)
+    _PINNED = "numpy" not in sys.modules
+    return _PINNED
+
+
+def blas_threads() -> str:
+    """How BLAS threads were set for the timings of this process (for title pages and JSON)."""
+    import os
+
+    value = os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS")
+    if value is None:
+        return "library default (all cores)"
+    if _PINNED is False:
+        return f"{value} requested after numpy loaded (may not apply)"
+    return value

@@ -55,6 +55,7 @@ from numpy.typing import NDArray
 import trajopt
 from trajopt.errors import InputError
 from trajopt.jsonio import atomic_write_text, write_json
+from trajopt.provenance import blas_threads
 from trajopt.sweep import SweepInterrupted
 
 Array = NDArray[np.float64]
@@ -1728,6 +1729,7 @@ def _title_page(
             ("git commit", commit),
             *cfg.rows(),
             ("platform", f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs"),
+            ("BLAS threads (timings)", blas_threads()),
             *_versions(),
         ]
         formation = next((r["result"] for r in results if "controllers_run" in r["result"]), None)

@@ -88,7 +88,18 @@ RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
 #: without it the same solver reaches Solved at its default 1e-8 tolerances in 15-20 iterations.
 #: QDLDL rather than the "auto" choice, which picks faer with two threads from about 10^5 KKT
 #: nonzeros on and was 1.5-3 times slower on a 2-core machine (n = 30..100 agents, H = 5).
-CLARABEL_SETTINGS: dict[str, Any] = {"equilibrate_enable": False, "direct_solve_method": "qdldl"}
+#: Duality-gap tolerances 1e-7 instead of Clarabel's 1e-8: at 1e-8, 15-17% of the steps ended
+#: AlmostSolved (the last iterations lose dual feasibility on the rank-one face of the LMI) and
+#: paid for a full retry; at 1e-7 about 1% do (24 Monte Carlo runs, 5 agents: 190 -> 14 retried
+#: steps of 1107 at H = 2, 163 -> 12 of 1115 at H = 10, wall time 129 -> 82 s at H = 10, same
+#: successes and energies to 4 digits), and the optimum moves by at most 1.2e-7 relative (30
+#: states of paper_rigid, H = 10), well inside the 1e-6 the fast backend is held to.
+CLARABEL_SETTINGS: dict[str, Any] = {
+    "equilibrate_enable": False,
+    "direct_solve_method": "qdldl",
+    "tol_gap_abs": 1e-7,
+    "tol_gap_rel": 1e-7,
+}
 #: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
 #: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
 #: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).

@@ -37,6 +37,16 @@ beforehand saves about 13% of the solve; the 4 x 4 blocks do not separate (the b
 couple neighbours, the dynamics couple stages). A step is about 15-20 Clarabel iterations, each
 dominated by one sparse LDL factorisation of the KKT system, whose fill grows faster than
 linearly with N H on neighbourhood graphs (see :mod:`trajopt.bench`).
+
+Neither does a first-order conic solver (measured, 7 agents, H = 10, the same standard-form
+data): SCS 3.3 (ADMM with QDLDL and Anderson acceleration), warm-started from the previous
+step's solution, needed a median of 400 iterations (190 ms per step) at ``eps = 1e-5``, with a
+relative objective error up to 8e-5, and 575 iterations (266 ms) at ``eps = 1e-7``: two to three
+times Clarabel's time. Nor, by a flop count, would a stage-wise (Riccati) factorisation at this
+size: the bearing rows couple all agents within a stage, so each stage's Newton block is dense in
+the 12 n state coordinates (``X``, ``p``), about ``H (12 n)^3 = 6e6`` multiply-adds per
+factorisation (times a small constant), the same order as QDLDL's 2.7 ms for the whole sparse
+KKT matrix (measured with the ``qdldl`` package on the same pattern).
 """
 
 from __future__ import annotations
