@@ -311,6 +311,24 @@ def test_closed_form_method_agrees_with_eig_and_procrustes():
     np.testing.assert_allclose(np.linalg.det(cf.rotation), 1.0, atol=1e-12)
 
 
+def test_closed_form_with_repeated_lower_eigenvalues():
+    """Found by an independent review: with two of the lower three eigenvalues equal (C a
+    rotation: spectrum 3, -1, -1, -1; or R diag(2, 1, 1)), Viete's cubic loses about half the
+    digits of the LOWER eigenvalues and the eigengap (measured up to 8.6e-8); the value and the
+    rotation keep full accuracy. Oracles: numpy's eigh and SVD Procrustes (the optimum of
+    <R0, R> is R0 itself)."""
+    R0 = Rotation.random(200, random_state=4).as_matrix()
+    C = np.concatenate([R0, R0 @ np.diag([2.0, 1.0, 1.0])])
+    cf = attitude.maximize_alignment(C, method="closed_form")
+    ref = attitude.maximize_alignment(C, method="eig")
+    np.testing.assert_allclose(cf.value, ref.value, atol=1e-12)
+    np.testing.assert_allclose(cf.value[:200], 3.0, atol=1e-12)
+    np.testing.assert_allclose(cf.rotation[:200], R0, atol=1e-9)
+    np.testing.assert_allclose(cf.eigenvalues, ref.eigenvalues, atol=1e-6)  # not 1e-14 here
+    np.testing.assert_allclose(cf.eigengap, ref.eigengap, atol=1e-6)
+    assert cf.unique.all() and ref.unique.all()
+
+
 def test_closed_form_blocks_do_not_change_the_result(monkeypatch):
     """The closed-form path works in blocks of attitude._CHUNK matrices: a block size that does not
     divide the batch (and one of 1) gives the same numbers as one block, to rounding (the BLAS

@@ -203,6 +203,7 @@ def test_keyboard_interrupt(capsys, monkeypatch):
 # ---------------------------------------------------------------------- bad input
 def _bad_files(tmp: Path) -> dict[str, Path]:
     d = paper_rigid(0).to_dict()
+    d0 = paper_rigid(0).to_dict()
     good = dumps_toml(d)
     d["rotations"][1] = (-np.array(d["rotations"][1])).tolist()  # det = -1
     head = '[sweep]\nscenarios = ["paper"]\n'
@@ -215,6 +216,17 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
         "cfg_unknown": head + 'controllers = ["gradient"]\ncolor = 1\n',
         "cfg_controller": head + 'controllers = ["gradient", "pid"]\n',
         "cfg_horizon": head + 'controllers = ["mpc"]\nhorizons = [-2]\n',
+        # found by an independent review of the command line (each was a crash, a hang, a
+        # NaN run with exit 0, or several lines before the error)
+        "hugestep": good.replace("step = 0.1", "step = 1e300"),
+        "hugepos": dumps_toml({**d0, "positions": (1e200 * np.array(d0["positions"])).tolist()}),
+        "cfg_bigrandom": head.replace('"paper"', '"random-rigid-999999"')
+        + 'controllers = ["gradient"]\n',
+        "cfg_digits": head.replace('"paper"', '"random-rigid-\u0664"')
+        + 'controllers = ["gradient"]\n',
+        "cfg_bigsteps": head + 'controllers = ["gradient"]\nsteps = 1000000000000\n',
+        "cfg_bighorizon": head + 'controllers = ["mpc"]\nhorizons = [100000000000]\n',
+        "afile": "not a directory\n",
     }
     out = {}
     for name, text in files.items():
@@ -239,13 +251,27 @@ BAD = [
     (["simulate", "--scenario", "paper-rigid"], ["--controller", "required"]),
     ([*SIM, "paper-rigid", "--horizon", "0"], ["--horizon", "horizon must be >= 1, got 0"]),
     ([*SIM, "paper-rigid", "--horizon", "-3"], ["--horizon", ">= 1, got -3"]),
+    ([*SIM, "{hugestep}"], ["hugestep.toml", "step: must be at most 1e+06"]),
+    ([*SIM, "{hugepos}"], ["hugepos.toml", "positions"]),
+    ([*SIM, "paper-rigid", "--horizon", "100000000000"], ["--horizon", "at most 1000"]),
+    ([*SIM, "paper-rigid", "--steps", "1000000000"], ["--steps", "at most 100000000"]),
+    ([*SIM, "paper-rigid", "--steps", "\uff13"], ["--steps", "must be an integer"]),
+    ([*SIM, "paper-rigid", "--out", "{afile}"], ["--out", "afile.toml is not a directory"]),
+    (["sweep", "--config", "{cfg_bigrandom}"], ["random-rigid-999999", "3..200"]),
+    (["sweep", "--config", "{cfg_digits}"], ["item 0", "unknown scenario"]),
+    (["sweep", "--config", "{cfg_bigsteps}"], ["'steps'", "1..100000000"]),
+    (["sweep", "--config", "{cfg_bighorizon}"], ["'horizons' item 0", "at most 1000"]),
+    (
+        ["sweep", "--config", "{cfg_controller}", "--jobs", "99999999999999999999"],
+        ["--jobs", "1..1024"],
+    ),
     ([*SIM, "paper-rigid", "--horizon", "two"], ["--horizon", "integer"]),
     ([*SIM, "paper-rigid", "--horizon", "5"], ["controller 'gradient' takes no horizon"]),
     ([*SIM, "paper-rigid", "--steps", "-5"], ["--steps", "steps must be >= 1, got -5"]),
     ([*SIM, "paper-rigid", "--seed", "-1"], ["--seed", ">= 0"]),
     ([*SIM, "paper-rigid", "--stop-tol", "nan"], ["--stop-tol", "finite"]),
     ([*SIM, "paper-rigid", "--bogus"], ["unrecognized arguments: --bogus"]),
-    ([*SIM, "paper", "--out", "{malformed}/sub"], ["malformed.toml/sub", "Not a directory"]),
+    ([*SIM, "paper", "--out", "{malformed}/sub"], ["--out", "malformed.toml/sub is not a dir"]),
     (["compare", "--scenario", "paper", "--controllers", "gradient,pid"], ["controller 'pid'"]),
     (["compare", "--scenario", "paper", "--controllers", "gradient,"], ["empty name"]),
     (["compare", "--scenario", "paper", "--controllers", "gradient,gradient"], ["given twice"]),
@@ -257,7 +283,7 @@ BAD = [
     (["sweep", "--config", "{cfg_unknown}"], ["cfg_unknown.toml", "unknown key 'color'"]),
     (["sweep", "--config", "{cfg_controller}"], ["cfg_controller.toml", "controller 'pid'"]),
     (["sweep", "--config", "{cfg_horizon}"], ["cfg_horizon.toml", "'horizons'", ">= 1"]),
-    (["sweep", "--config", "{cfg_unknown}", "--jobs", "0"], ["--jobs", ">= 1"]),
+    (["sweep", "--config", "{cfg_unknown}", "--jobs", "0"], ["--jobs", "in 1..1024"]),
     (["sweep", "--config", "x.toml", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
     (["report", "--quick", "--pages", "3"], ["unrecognized arguments"]),
     (["frobnicate"], ["invalid choice: 'frobnicate'"]),

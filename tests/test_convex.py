@@ -34,6 +34,32 @@ def test_printed_linearised_step_leaves_conv_so3():
     assert np.all(in_conv_so3(R @ exp_so3(0.1 * w)))
 
 
+def test_printed_second_order_step_eq24_is_not_second_order():
+    """Erratum of eq. (24): its last line R + eps hat(w) - eps^2/2 R hat(w)^2 (world-frame
+    first-order term, eq. (22)'s phi^T phi sign) is not the second-order expansion of the plant's
+    R exp(eps hat(w)); R + eps R hat(w) + eps^2/2 R hat(w)^2 is (error O(eps^3)). Oracle:
+    scipy's matrix exponential."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    R = random_rotation(rng, 1)[0]
+    w = rng.normal(size=3)
+    W = hat(w)
+    for eps in (0.1, 0.05):
+        exact = R @ expm(eps * W)
+        body = R + eps * R @ W + 0.5 * eps**2 * R @ W @ W
+        printed = R + eps * W - 0.5 * eps**2 * R @ W @ W
+        e_body = np.linalg.norm(body - exact)
+        assert e_body < 0.5 * eps**3 * np.linalg.norm(w) ** 3
+        assert np.linalg.norm(printed - exact) > 100 * e_body
+    # halving eps divides the body-frame error by about 8 (third order)
+    errs = [
+        np.linalg.norm(R + e * R @ W + 0.5 * e**2 * R @ W @ W - R @ expm(e * W))
+        for e in (0.1, 0.05)
+    ]
+    assert 6.0 < errs[0] / errs[1] < 10.0
+
+
 def test_program_is_dpp_and_compiled_once():
     sc = S.paper_rigid(0)
     c = ConvexMPC(horizon=3)

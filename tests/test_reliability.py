@@ -1595,3 +1595,56 @@ def test_huge_sweep_stop_tol_is_a_value_error(tmp_path):
     }
     with pytest.raises(InputError, match="stop_tol"):
         config_from_dict(doc, source="s.toml", base_dir=tmp_path)
+
+
+# --------------------------------------------------------------------------- limits (review)
+def test_huge_horizons_steps_and_step_are_refused_with_a_name():
+    """Regression (an independent review of the command line): a horizon of 1e11 was a
+    MemoryError, 1e6 an IPOPT build that hung, steps = 1e9 ran until killed, step = 1e300 ran
+    into NaN positions with exit status 0."""
+    from trajopt.scenario import MAX_HORIZON, MAX_STEP, MAX_STEPS
+
+    for make in (
+        lambda: ConvexMPC(horizon=MAX_HORIZON + 1),
+        lambda: IpoptMPC(horizon=10**6),
+        lambda: make_controller("mpc", 10**11),
+        lambda: make_controller("ipopt", np.int64(MAX_HORIZON + 1)),
+    ):
+        with pytest.raises(InputError, match=f"horizon must be at most {MAX_HORIZON}"):
+            make()
+    assert ConvexMPC(horizon=np.int64(MAX_HORIZON)).horizon == MAX_HORIZON  # the bound itself
+    s = sc.random_rigid(3, 0)
+    with pytest.raises(InputError, match=f"steps must be at most {MAX_STEPS}"):
+        simulate(s, BearingGradient(), steps=MAX_STEPS + 1)
+    with pytest.raises(InputError, match="step: must be at most"):
+        dataclasses.replace(s, step=MAX_STEP * 10)
+
+
+def test_overflowing_step_ends_the_run_with_a_reason_not_nan():
+    """Regression: a next state of inf passed the simulator's edge-length guard, so the run went
+    on with NaN bearings. Now the step is refused, like a collision, with its reason."""
+    s = dataclasses.replace(sc.random_rigid(3, 0), step=1e6, v_max=math.inf)
+
+    class Huge:
+        name = "huge"
+
+        def reset(self, scenario):
+            pass
+
+        def step(self, state):
+            return np.full((3, 3), 1e308), np.zeros((3, 3)), {"status": "optimal"}
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning leaks either
+        tr = simulate(s, Huge(), steps=5)
+    assert tr.stop_reason.startswith("nonfinite_state: step 0")
+    assert len(tr.positions) == 1 and np.all(np.isfinite(tr.bearing_error))
+
+
+def test_trajectory_save_onto_a_directory_leaves_no_temp_file(tmp_path):
+    """Regression: saving onto a path that is a directory left ``NAME.tmp.npz`` behind."""
+    tr = simulate(sc.random_rigid(3, 0), BearingGradient(), steps=2)
+    (tmp_path / "t.npz").mkdir()
+    with pytest.raises(IsADirectoryError):
+        tr.save(tmp_path / "t.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.npz"]

@@ -309,8 +309,10 @@ def maximize_alignment(
         ``"eig"``: top eigenvector of ``A^dagger(C)`` (Lemma 1), vectorised over leading axes,
         numpy's batched ``eigh``. ``"closed_form"``: the same by :func:`eigh_4x4_top` (QUEST's
         Newton iteration on the characteristic polynomial), about twice as fast on large batches;
-        eigenvalues agree with ``eig`` to ~1e-14 and rotations to ~1e-9 where the optimum is
-        unique (repeated top eigenvalues are handed to ``eigh``).
+        the top eigenvalue (the value) agrees with ``eig`` to ~1e-14 and rotations to ~1e-9
+        where the optimum is unique (repeated top eigenvalues are handed to ``eigh``); the lower
+        three eigenvalues, and so the eigengap, to ~1e-7 when two of them coincide (e.g. ``C``
+        a rotation: spectrum 3, -1, -1, -1), else ~1e-14.
         ``"sdp"``: the lifted SDP of eq. (16) through cvxpy and Clarabel, one solve per matrix;
         the rotation is rounded from the top eigenvector of the solver's Z.
     unique_tol : float

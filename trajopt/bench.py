@@ -726,10 +726,15 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
 
+    predicted = any(r.get("skipped") and r.get("predicted_s") for r in rows_s)
     pdf.figure(
         draw,
-        "Time per fast ConvexMPC step against N H on log axes, with the least-squares power "
-        "law; hollow grey markers are cases predicted from the fit and not run (budget).",
+        "Time per fast ConvexMPC step against N H on log axes, with the least-squares power law"
+        + (
+            "; hollow grey markers are cases predicted from the fit and not run (budget)."
+            if predicted
+            else "; every case of the grid was run."
+        ),
         height=3.6,
     )
     pdf.paragraph(

@@ -28,6 +28,8 @@ pin_blas_threads()  # before numpy loads: one BLAS thread unless the environment
 
 from trajopt.controllers import CONTROLLERS  # noqa: E402
 from trajopt.errors import InputError  # noqa: E402
+from trajopt.scenario import MAX_HORIZON, MAX_STEPS  # noqa: E402
+from trajopt.sweep import MAX_JOBS  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -49,26 +51,31 @@ class _Parser(argparse.ArgumentParser):
 
 
 # ---------------------------------------------------------------------- argument types
-def _int_at_least(low: int, what: str):
+def _int_at_least(low: int, what: str, high: int | None = None):
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        # ASCII digits only: int() also reads other scripts' digits ('\u0663' is 3)
+        if not (text.isascii() and text.strip().lstrip("+-").isdigit()):
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}")
+        value = int(text)
         if value < low:
             raise argparse.ArgumentTypeError(f"{what} must be >= {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(
+                f"{what} must be at most {high}, got {str(value)[:20]}"
+            )
         return value
 
     return parse
 
 
 def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"jobs must be an integer, got {text!r}") from None
-    if value < 1 and value != -1:
-        raise argparse.ArgumentTypeError(f"jobs must be >= 1, or -1 for all cores, got {value}")
+    if not (text.isascii() and text.strip().lstrip("+-").isdigit()):
+        raise argparse.ArgumentTypeError(f"jobs must be an integer, got {text!r}")
+    value = int(text)
+    if (value < 1 and value != -1) or value > MAX_JOBS:
+        raise argparse.ArgumentTypeError(
+            f"jobs must be in 1..{MAX_JOBS}, or -1 for all cores, got {str(value)[:20]}"
+        )
     return value
 
 
@@ -97,13 +104,13 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--steps",
-        type=_int_at_least(1, "steps"),
+        type=_int_at_least(1, "steps", MAX_STEPS),
         default=None,
         help="closed-loop steps (default: the scenario's own, 300 for the built-ins)",
     )
     p.add_argument(
         "--horizon",
-        type=_int_at_least(1, "horizon"),
+        type=_int_at_least(1, "horizon", MAX_HORIZON),
         default=None,
         help="prediction horizon of mpc and ipopt (default: the controller's own)",
     )
@@ -255,6 +262,14 @@ def _make_controller(name: str, horizon: int | None):
     return make_controller(name, horizon)
 
 
+def _make_out_dir(path: Path) -> None:
+    """Create ``--out`` before the run, so that a bad path is one line and no lost run."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise UsageError(f"--out: {path} is not a directory (a file is in the way)") from None
+
+
 def _save_figures(trajectories: list, scenario, out: Path) -> list[Path]:
     try:
         plots = importlib.import_module("trajopt.plots")
@@ -327,7 +342,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     # cheap checks first, so that a bad option is the only line printed
     controller = _make_controller(args.controller, args.horizon)
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
+        _make_out_dir(args.out)
     scenario = _load_scenario(args)
     steps = scenario.steps if args.steps is None else args.steps
     traj = simulate(
@@ -369,7 +384,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         _make_controller(c, args.horizon if c in HORIZON_CONTROLLERS else None) for c in names
     ]
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
+        _make_out_dir(args.out)
     scenario = _load_scenario(args)
     steps = scenario.steps if args.steps is None else args.steps
     trajs, rows = [], []
@@ -480,6 +495,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             raise
         print("error: the report module (trajopt.report) is not available", file=sys.stderr)
         return EXIT_FAILURE
+    _make_out_dir(args.out)
     try:
         paths = report.build(args.out, args.quick, progress=_progress(args))
     except report.ReportError as exc:  # every file was written; the failed pages say why
@@ -505,7 +521,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise UsageError(f"--json: {args.json} is a directory, give a file name")
         parent = args.json.parent
         if not parent.is_dir():
-            raise UsageError(f"--json: directory {parent} does not exist")
+            what = "is not a directory" if parent.exists() else "does not exist"
+            raise UsageError(f"--json: {parent} {what}")
     if any(os.environ.get(k) != v for k, v in BENCH_ENV.items()):
         argv = ["bench"] + (["--quick"] if args.quick else [])
         argv += [] if args.json is None else ["--json", str(args.json)]
@@ -536,8 +553,10 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def _describe_os_error(exc: OSError) -> str:
-    if exc.filename is not None and exc.strerror:
-        return f"{exc.filename}: {exc.strerror}"
+    # a rename's destination (filename2) is the file the user named; the source is a temp file
+    name = exc.filename2 if getattr(exc, "filename2", None) is not None else exc.filename
+    if name is not None and exc.strerror:
+        return f"{name}: {exc.strerror}"
     return str(exc)
 
 

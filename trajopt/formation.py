@@ -292,7 +292,7 @@ class RigidityReport:
         verdict = "infinitesimally bearing rigid" if self.rigid else "NOT bearing rigid"
         s = f"rank {self.rank} of {self.required} needed (deficit {self.deficit}): {verdict}"
         if self.underdetermined_agents:
-            s += "; agents with < 2 non-parallel bearings: " + ", ".join(
+            s += "; agents (0-based) with < 2 non-parallel bearings: " + ", ".join(
                 str(a) for a in self.underdetermined_agents
             )
         return s

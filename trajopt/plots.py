@@ -231,6 +231,8 @@ def figure_formation(
     fig: FigureLike | None = None,
     vertical: bool = False,
     note: bool = True,
+    final_label: str = "final",
+    final_title: str = "desired and final, as simulated",
 ) -> FigureLike:
     """Desired formation (red) and final formation (blue), in the style of paper Figs. 1-2.
 
@@ -248,6 +250,8 @@ def figure_formation(
     fig : draw into this figure or subfigure instead of a new one
     vertical : stack the two panels vertically
     note : write a one-line explanation of the aligned panel at the bottom
+    final_label, final_title : legend label of the second formation and the first panel's title
+        (for a formation that was not simulated, e.g. a hand-made counterexample)
 
     Returns
     -------
@@ -283,13 +287,13 @@ def figure_formation(
         scale = _auto_triad_scale(pd, _edge_array(edges))
         ax = axes[0]
         plot_formation(ax, pd, desired[1], edges, DESIRED_COLOR, "desired", scale)
-        plot_formation(ax, pf, final[1], edges, FINAL_COLOR, "final", scale)
-        ax.set_title("desired and final, as simulated", fontsize=10)
+        plot_formation(ax, pf, final[1], edges, FINAL_COLOR, final_label, scale)
+        ax.set_title(final_title, fontsize=10)
         s, Q, t = similarity_align(pf, pd)
         pa, Ra = apply_similarity(pf, final[1], s, Q, t)
         ax = axes[1]
         plot_formation(ax, pd, desired[1], edges, DESIRED_COLOR, "desired", scale)
-        plot_formation(ax, pa, Ra, edges, FINAL_COLOR, "final, aligned", scale)
+        plot_formation(ax, pa, Ra, edges, FINAL_COLOR, f"{final_label}, aligned", scale)
         ax.set_title(
             f"final aligned by similarity (scale {s:.3g})\n"
             f"shape residual {shape_residual(pf, pd):.2g}",

@@ -1102,10 +1102,11 @@ def section_rigidity(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
                 "rigid",
                 "smallest nonzero sing. value",
                 "|B T| / |B| (trivial motions)",
-                "agents with < 2 non-parallel bearings",
+                "agents with < 2 non-parallel bearings (1-based)",
             ],
             rows,
-            caption="Rank threshold: 1e-9 times the largest singular value.",
+            caption="Rank threshold: 1e-9 times the largest singular value. Agents are numbered "
+            "1..n here, as in the paper and the figures (library messages count from 0).",
             csv="rigidity.csv",
         )
     )
@@ -1166,7 +1167,13 @@ def section_rigidity(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
     )
     pdf.figure(
         lambda sub: plots.figure_formation(
-            sp.target_configuration(), (q, R), sp.edges, fig=sub, note=False
+            sp.target_configuration(),
+            (q, R),
+            sp.edges,
+            fig=sub,
+            note=False,
+            final_label="branch doubled",
+            final_title="desired and branch 1-5-6-7 doubled (constructed, not simulated)",
         ),
         "The paper's desired formation (red) and the formation with the branch 1-5-6-7 doubled "
         f"(blue): every bearing agrees (bearing error {err:.1e}) but the shapes differ "
@@ -1342,25 +1349,43 @@ def section_formation(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
             )
         )
         if ok:
+            agents = [f"omega_norm_agent{i + 1}" for i in range(sc.n)]
+
+            def ts_row(r: Run, k: int, sc: Any = sc) -> list[Any]:
+                tr = r.trajectory
+                live = k < tr.n_steps  # inputs of step k (none after the last state)
+                wn = np.linalg.norm(tr.omega[k], axis=-1) if live else [None] * sc.n
+                return [
+                    r.label,
+                    k,
+                    k * sc.step,
+                    tr.bearing_error[k],
+                    tr.energy[k] if live else None,
+                    float(np.max(wn)) if live else None,
+                    float(np.linalg.norm(tr.v[k], axis=-1).max()) if live else None,
+                    *(float(x) if live else None for x in wn),
+                ]
+
+            # per-agent |omega_i| too (agents 1-based as in the figures), so that the paper's
+            # Fig. 3 can be redrawn from the raw numbers
             pdf.csv(
                 f"timeseries_{slug}.csv",
-                ["controller", "k", "t", "bearing_error", "energy", "max_omega_norm", "max_v_norm"],
+                ["controller", "k", "t", "bearing_error", "energy", "max_omega_norm", "max_v_norm"]
+                + agents,
+                [ts_row(r, k) for r in ok for k in range(r.trajectory.n_steps + 1)],
+            )
+            pdf.csv(
+                f"final_formation_{slug}.csv",
+                ["controller", "agent", "x", "y", "z", *(f"R{a}{b}" for a in "123" for b in "123")],
                 [
                     [
                         r.label,
-                        k,
-                        k * sc.step,
-                        r.trajectory.bearing_error[k],
-                        r.trajectory.energy[k] if k < r.trajectory.n_steps else None,
-                        float(np.linalg.norm(r.trajectory.omega[k], axis=-1).max())
-                        if k < r.trajectory.n_steps
-                        else None,
-                        float(np.linalg.norm(r.trajectory.v[k], axis=-1).max())
-                        if k < r.trajectory.n_steps
-                        else None,
+                        i + 1,
+                        *r.trajectory.positions[-1][i],
+                        *r.trajectory.rotations[-1][i].ravel(),
                     ]
                     for r in ok
-                    for k in range(r.trajectory.n_steps + 1)
+                    for i in range(sc.n)
                 ],
             )
         desired = sc.target_configuration()

@@ -43,8 +43,25 @@ class ScenarioError(InputError):
     """Invalid scenario data; the message names the item at fault."""
 
 
-#: Largest step budget a scenario accepts (a run of that length stores ~10^9 numbers per agent).
+#: Largest step budget a scenario, a sweep or the simulator accepts (a run of that length stores
+#: ~10^9 numbers per agent).
 MAX_STEPS = 10**8
+#: Largest sampling step ``eps``: beyond it ``eps * v`` overflows long before the bounds matter
+#: (``step = 1e300`` ran into NaN positions and a matplotlib error).
+MAX_STEP = 1e6
+#: Largest MPC horizon (controllers, command line, sweeps): an NLP or conic program of 10^3
+#: stages is already minutes per step; 10^11 stages was a MemoryError, 10^6 an IPOPT build hang.
+MAX_HORIZON = 1000
+
+
+def check_horizon(horizon: object, what: str = "horizon") -> int:
+    """``horizon`` as an ``int`` in ``1..MAX_HORIZON`` (any integer type), else InputError
+    naming ``what``."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+        raise InputError(f"{what} must be an integer >= 1, got {horizon!r}")
+    if horizon > MAX_HORIZON:
+        raise InputError(f"{what} must be at most {MAX_HORIZON}, got {str(horizon)[:20]}")
+    return int(horizon)
 
 
 class NonRigidWarning(UserWarning):
@@ -73,8 +90,9 @@ def _fmt(shape: tuple[int | None, ...]) -> str:
 def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
     """Raise naming ``agent K`` when ``R[K]`` is not in SO(3) within ``tol``."""
     for k, Rk in enumerate(R):
-        orth = float(np.linalg.norm(Rk.T @ Rk - np.eye(3)))
-        det = float(np.linalg.det(Rk))
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
+            orth = float(np.linalg.norm(Rk.T @ Rk - np.eye(3)))
+            det = float(np.linalg.det(Rk))
         if orth > tol or abs(det - 1.0) > tol:
             kind = "a reflection" if det < 0 else "not a rotation"
             raise ScenarioError(
@@ -135,7 +153,8 @@ LENGTH_RANGE = (1e-150, 1e150)
 def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> None:
     """Raise naming the edge whose two agents coincide (no bearing is defined) or whose length
     is outside :data:`LENGTH_RANGE`."""
-    _, dist = relative_directions(positions, edges)
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
+        _, dist = relative_directions(positions, edges)
     scale = float(np.abs(positions).max())
     lo, hi = LENGTH_RANGE
     for (i, j), d in zip(edges.tolist(), dist, strict=True):
@@ -213,6 +232,12 @@ class Scenario:
     desired_rotations: Array | None = None
 
     def __post_init__(self) -> None:
+        # huge entries (1e200) overflow inside the checks; the check's own error says what is
+        # wrong, numpy's overflow warnings in front of it named nothing (regression)
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._validate()
+
+    def _validate(self) -> None:
         put = object.__setattr__
         pos = _array("positions", self.positions, (None, 3))
         n = pos.shape[0]
@@ -244,6 +269,8 @@ class Scenario:
                 raise ScenarioError(f"{key}: {str(val)[:12]}... is too large for a float") from None
             if math.isnan(val) or val <= 0 or (key == "step" and not math.isfinite(val)):
                 raise ScenarioError(f"{key}: must be positive, got {val}")
+            if key == "step" and val > MAX_STEP:
+                raise ScenarioError(f"step: must be at most {MAX_STEP:g}, got {val:g}")
             put(self, key, float(val))
         if isinstance(self.steps, bool) or not isinstance(self.steps, int | np.integer):
             raise ScenarioError(f"steps: expected an integer, got {type(self.steps).__name__}")

@@ -32,7 +32,7 @@ from trajopt.errors import InputError
 from trajopt.formation import bearing_error, relative_directions
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3
-from trajopt.scenario import Scenario
+from trajopt.scenario import MAX_STEPS, Scenario
 
 Array = NDArray[np.float64]
 
@@ -160,6 +160,15 @@ class Trajectory:
             "meta": jsonable(self.meta),
         }
         tmp = path.with_name(path.name + ".tmp.npz")
+        try:
+            self._write_npz(tmp, meta)
+            tmp.replace(path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # no half-written temp file is left behind (regression)
+            raise
+        return path
+
+    def _write_npz(self, tmp: Path, meta: dict) -> None:
         np.savez_compressed(
             tmp,
             edges=self.edges,
@@ -174,8 +183,6 @@ class Trajectory:
             status=self.status.astype(str),
             meta=np.array(json.dumps(meta)),
         )
-        tmp.replace(path)
-        return path
 
     @classmethod
     def load(cls, path: str | Path) -> Trajectory:
@@ -233,6 +240,8 @@ def simulate(
     steps = scenario.steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
         raise InputError(f"steps must be a non-negative integer, got {steps!r}")
+    if steps > MAX_STEPS:
+        raise InputError(f"steps must be at most {MAX_STEPS}, got {str(steps)[:20]}")
     if stop_tol is not None and (
         isinstance(stop_tol, bool)
         or not isinstance(stop_tol, int | float | np.floating | np.integer)
@@ -282,7 +291,12 @@ def simulate(
             status = f"error: {type(exc).__name__}"
             info = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
             v, w = np.zeros((n, 3)), np.zeros((n, 3))
-        p_next, R_next = plant_step(p, R, v, w, eps)
+        with np.errstate(over="ignore", invalid="ignore"):
+            p_next, R_next = plant_step(p, R, v, w, eps)
+        if not (np.all(np.isfinite(p_next)) and np.all(np.isfinite(R_next))):
+            # refuse the step, as for a collision: inf passed the edge-length test (regression)
+            stop_reason = f"nonfinite_state: step {k} would overflow the positions or attitudes"
+            break
         _, dist = relative_directions(p_next, scenario.edges)
         if not dist.min() >= d_stop:
             # refuse the step: the recorded run ends at the last state whose bearings are defined

@@ -650,6 +650,7 @@ COLUMN_FORMATS = {
     "median total cost": ".4g",
     "energy": ".4g",
     "median energy": ".4g",
+    "median energy (successes)": ".4g",
     "median step [ms]": ".3g",
     "worst step [ms]": ".3g",
     "max SO(3) distance": ".2e",
@@ -743,19 +744,40 @@ def _draw_horizon(records: list[dict[str, Any]], settings: HorizonSettings) -> C
                         ),
                         key=lambda r: r["horizon"],
                     )
-                    xs = [r["horizon"] for r in rs if r.get(key) is not None]
-                    ys = [r[key] for r in rs if r.get(key) is not None]
+                    if key == "steps_to_1e-6":  # not reached: drawn at the run's length
+                        pts = [
+                            (r["horizon"], r[key] if r.get(key) is not None else r.get("steps_run"))
+                            for r in rs
+                        ]
+                    else:
+                        pts = [(r["horizon"], r.get(key)) for r in rs]
+                    keep = [(x, y, r) for (x, y), r in zip(pts, rs, strict=True) if y is not None]
+                    xs = [x for x, _, _ in keep]
+                    ys = [y for _, y, _ in keep]
                     if not xs:
                         continue
+                    color = COLORS.get(m, "k")
+                    marker = MARKERS[k % len(MARKERS)]
                     ax.plot(
                         xs,
                         ys,
-                        marker=MARKERS[k % len(MARKERS)],
-                        color=COLORS.get(m, "k"),
+                        marker=marker,
+                        color=color,
                         lw=1.2,
                         ms=4,
                         label=f"{m}, {name} s{seed}",
                     )
+                    late = [(x, y) for x, y, r in keep if r.get("steps_to_1e-6") is None]
+                    if late:  # hollow: the run did not reach 1e-6 within its cap
+                        ax.plot(
+                            [x for x, _ in late],
+                            [y for _, y in late],
+                            ls="none",
+                            marker=marker,
+                            ms=4,
+                            color=color,
+                            mfc="white",
+                        )
                     if key == "median_step_s":
                         ws = [r.get("max_step_s") for r in rs if r.get(key) is not None]
                         ax.plot(xs, ws, ls="--", color=COLORS.get(m, "k"), lw=0.8)
@@ -805,12 +827,18 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
         f"{', '.join(methods) or 'no controller'} (ConvexMPC with the conv(SO(3)) LMI, and the "
         f"nonconvex IpoptMPC on SO(3), both with their default options) on {scen}: "
         f"{len(runs)} closed-loop runs on the exact plant. Every run stops once the bearing error "
-        f"is below {settings.stop_tol:g} or at its step cap ({settings.caps_text()}); the long "
-        "horizons get the smaller caps because ConvexMPC's time per step grows with H (tables "
-        "below); a run that has not reached 1e-6 by its cap shows '-' in 'steps to 1e-6'.",
+        f"is below {settings.stop_tol:g} or at its step cap ({settings.caps_text()})"
+        + (
+            "; the long horizons get the smaller caps because ConvexMPC's time per step grows "
+            "with H (tables below)"
+            if len({settings.steps_for(h) for h in settings.horizons}) > 1
+            else ""
+        )
+        + "; a run that has not reached 1e-6 by its cap shows '-' in 'steps to 1e-6'.",
         "Time per step is the wall time of the controller's step() (solver plus model set-up) "
-        "over steps 1.., median and worst; step 0 is shown alone ('first step') because it "
-        "includes one-off set-up (a program's first solve, IPOPT's cold start). Times were "
+        "over steps 1.., median and worst; step 0 is left out because it includes one-off "
+        "set-up (a program's first solve, IPOPT's cold start); its time is the 'first_step_s' "
+        "column of the per-run CSV. Times were "
         f"measured with {_jobs(cfg)} runs in parallel, so they include contention between them. "
         "Tightness (ConvexMPC only): 'max SO(3) distance' is the largest |sigma(X) - 1| over "
         "every planned lifted attitude X = A(Z) of every step (0: the relaxation returned "
@@ -862,7 +890,9 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
                 _draw_horizon(records, settings),
                 "Horizon study: closed-loop cost, steps to 1e-6, energy and time per step "
                 "against the horizon H (log axes for H and for time). Colour: controller; "
-                "marker: scenario.",
+                "marker: scenario. Hollow markers: runs that did not reach 1e-6 within their "
+                "cap (drawn at the cap in the steps panel; their cost and energy are over a run "
+                "stopped early, so not comparable with the filled ones).",
             )
         )
     summary = {
@@ -963,6 +993,12 @@ class MonteCarloSettings:
         base.update(overrides)
         return cls(**base)
 
+    @property
+    def targets_used(self) -> int:
+        """Targets that some initial condition uses (fewer than ``targets`` when
+        ``per_class < targets``): the ones the report lists."""
+        return min(self.targets, self.per_class)
+
     def methods(self) -> list[Method]:
         return [
             Method("mpc", "mpc", self.horizon),
@@ -1005,7 +1041,7 @@ MC_SUMMARY_COLUMNS = (
     "median final error",
     "worst final error",
     "median steps to 1e-6",
-    "median energy",
+    "median energy (successes)",
     "median step [ms]",
     "median run [s]",
     "failed solves",
@@ -1063,7 +1099,9 @@ def _mc_summary_row(label: str, cls: str, rs: list[dict[str, Any]]) -> list[Any]
         _median(r.get("final_error") for r in ok),
         _max(r.get("final_error") for r in ok),
         _median(r.get("steps_to_1e-6") for r in succ),
-        _median(r.get("energy") for r in ok),
+        # over successful runs only: a run that never converges may spend little energy (the
+        # gradient law looked cheapest while reaching 1e-6 in none of 8 runs)
+        _median(r.get("energy") for r in succ),
         _ms(_median(r.get("median_step_s") for r in ok)),
         _median(r.get("wall_s") for r in ok),
         sum(int(r.get("failures") or 0) for r in ok),
@@ -1330,7 +1368,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
             "columns": dis_cols,
             "rows": dis_rows,
             "caption": "Final bearing error of every method and the outcome of its run (see "
-            "the previous table). No rows: no disagreement.",
+            "the previous table). An empty table means they never disagree.",
             "csv": "monte_carlo_disagreements.csv",
             "fontsize": 6.0,
         }
@@ -1392,7 +1430,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
     config = {
         "team size n": settings.n,
         "targets": ", ".join(
-            f"random_rigid({settings.n}, {settings.seed + t})" for t in range(settings.targets)
+            f"random_rigid({settings.n}, {settings.seed + t})" for t in range(settings.targets_used)
         ),
         "initial conditions": f"{n_ic} ({settings.per_class} per class: "
         + ", ".join(settings.classes)
@@ -1442,7 +1480,7 @@ def _mc_text(settings, labels, left_out, records, n_ic, computed, done, wall, wh
         f"target's centroid, each within {COLLINEAR_OFFSET:g} of it, attitudes Haar-uniform) "
         "and 'near-pi-collinear' (both: near-collinear positions, attitudes turned by nearly pi). "
         f"Targets: the desired formations of random_rigid({settings.n}, s) for s = "
-        + ", ".join(str(settings.seed + t) for t in range(settings.targets))
+        + ", ".join(str(settings.seed + t) for t in range(settings.targets_used))
         + f" (alternating by index), initial conditions drawn from seed {settings.seed}."
     )
     methods = (

@@ -80,6 +80,7 @@ from typing import Any
 
 import numpy as np
 
+from trajopt import scenario as scenario_mod
 from trajopt.controllers import CONTROLLERS
 from trajopt.errors import InputError
 from trajopt.jsonio import TMP_SUFFIX, atomic_write_text, jsonable
@@ -118,7 +119,24 @@ COLUMNS = (
 #: Keys of a result file that are not columns of ``results.csv``.
 NOT_COLUMNS = ("spec", "warning_messages")
 _NAME_RE = re.compile(r"^[A-Za-z0-9._-]+$")
-_RANDOM_RE = re.compile(r"^random-rigid-(\d+)$")
+#: Most worker processes a sweep may start (joblib overflows a C int far beyond this).
+MAX_JOBS = 1024
+
+
+def check_jobs(jobs: object) -> int:
+    """``jobs`` in ``1..MAX_JOBS`` or ``-1`` (all cores), else InputError."""
+    if (
+        isinstance(jobs, bool)
+        or not isinstance(jobs, int)
+        or not (1 <= jobs <= MAX_JOBS or jobs == -1)
+    ):
+        raise InputError(
+            f"jobs must be an integer in 1..{MAX_JOBS} or -1 (all cores), got {str(jobs)[:20]}"
+        )
+    return jobs
+
+
+_RANDOM_RE = re.compile(r"^random-rigid-([0-9]+)$")  # ASCII digits only (int() takes others)
 _CONFIG_KEYS = {
     "name",
     "scenarios",
@@ -313,10 +331,13 @@ def config_from_dict(
             hashes.append(_scenario_file_hash(path, item))
             continue
         m = _RANDOM_RE.match(v)
-        if v not in ("paper", "paper-rigid") and not (m and int(m.group(1)) >= 3):
+        if v not in ("paper", "paper-rigid") and not (
+            m and 3 <= int(m.group(1)) <= scenario_mod.RANDOM_RIGID_MAX_AGENTS
+        ):
             raise InputError(
-                f"{where}: key 'scenarios' item {k}: unknown scenario '{v}' "
-                "(choose paper, paper-rigid, random-rigid-N with N >= 3, or a .toml file)"
+                f"{where}: key 'scenarios' item {k}: unknown scenario '{v}' (choose paper, "
+                f"paper-rigid, random-rigid-N with N in 3..{scenario_mod.RANDOM_RIGID_MAX_AGENTS}, "
+                "or a .toml file)"
             )
         resolved.append(v)
         hashes.append(None)
@@ -339,8 +360,7 @@ def config_from_dict(
         raise InputError(f"{where}: missing key 'controllers'")
 
     def check_horizon(v: int, k: int) -> None:
-        if v < 1:
-            raise InputError(f"{where}: key 'horizons' item {k} must be >= 1, got {v}")
+        scenario_mod.check_horizon(v, f"{where}: key 'horizons' item {k}")
 
     horizons = _list_of(s, "horizons", int, where, check_horizon)
 
@@ -348,8 +368,11 @@ def config_from_dict(
     if steps is not None:
         if isinstance(steps, bool) or not isinstance(steps, int):
             raise InputError(f"{where}: key 'steps' must be int, got {_type_name(steps)}")
-        if steps < 1:
-            raise InputError(f"{where}: key 'steps' must be >= 1, got {steps}")
+        if not 1 <= steps <= scenario_mod.MAX_STEPS:
+            raise InputError(
+                f"{where}: key 'steps' must be in 1..{scenario_mod.MAX_STEPS}, "
+                f"got {str(steps)[:20]}"
+            )
     stop_tol = s.get("stop_tol")
     if stop_tol is not None:
         if isinstance(stop_tol, bool) or not isinstance(stop_tol, int | float):
@@ -729,8 +752,7 @@ def run_sweep(
     SweepError : when the backend fails (for example a worker process was killed) or another
         sweep holds the output directory.
     """
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
-        raise InputError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
+    check_jobs(jobs)
     out = Path("sweeps") / config.name if out_dir is None else Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
@@ -974,8 +996,7 @@ def run_tasks(
     Returns ``(results in task order, ids computed now, ids already done)``.
     """
 
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or not (jobs >= 1 or jobs == -1):
-        raise InputError(f"jobs must be an integer >= 1 or -1 (all cores), got {jobs!r}")
+    check_jobs(jobs)
     ids = Counter(t.id for t in tasks)
     dup = [i for i, c in ids.items() if c > 1]
     if dup:

@@ -8,11 +8,11 @@ solver's own word), ``iterations``, ``solver_time`` (s, inside the solver) and `
 from __future__ import annotations
 
 import inspect
-import numbers
 from typing import Any
 
 from trajopt.controllers.gradient import BearingGradient
 from trajopt.errors import InputError
+from trajopt.scenario import check_horizon
 
 __all__ = [
     "BearingGradient",
@@ -54,9 +54,7 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
     if name not in CONTROLLERS:
         raise InputError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
     if horizon is not None:
-        if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 1:
-            raise InputError(f"horizon must be an integer >= 1, got {horizon!r}")
-        horizon = int(horizon)
+        horizon = check_horizon(horizon)
         if name not in ("mpc", "ipopt"):
             raise InputError(f"controller '{name}' takes no horizon")
         options["horizon"] = horizon

@@ -66,7 +66,7 @@ from trajopt.errors import InputError
 from trajopt.formation import guarded_pairs, relative_directions
 from trajopt.lie import hat, vee
 from trajopt.lift import basis, lift_of, project
-from trajopt.scenario import Scenario
+from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State, plant_step, recordable_error
 
 Array = np.ndarray
@@ -281,8 +281,7 @@ class ConvexMPC:
             raise InputError(f"safety must be in [0, 1), got {safety!r}")
         self.safety = float(safety)
         self._d_safe = 0.0
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError(f"horizon must be an integer >= 1, got {horizon!r}")
+        horizon = check_horizon(horizon)
         if terminal not in (None, "lqr"):
             raise InputError(f"terminal must be None or 'lqr', got {terminal!r}")
         if coupling not in ("joint", "agent"):
@@ -363,8 +362,9 @@ class ConvexMPC:
                 if k > 0:
                     step = step + eps * (X[k - 1][i] @ vb[k * n + i]) - d[k * n + i]
                 cons.append(p[k, sl] == prev + step)
-        # trust region of the sequential linearisation: stay near the nominal positions, so that
-        # the linear bearing model is never extrapolated through a neighbour (module docstring)
+        # trust region of the sequential linearisation: stay near the nominal positions, which
+        # limits how far the linear bearing model is extrapolated (docs/formulation.md 10.3: a
+        # limit, not a guarantee against a pair crossing; the separation rows keep pairs apart)
         par["pbar"] = cp.Parameter(H * 3 * n)
         par["rho"] = cp.Parameter(nonneg=True)
         cons.append(cp.abs(cp.vec(p, order="C") - par["pbar"]) <= par["rho"])

@@ -80,7 +80,7 @@ from numpy.typing import NDArray
 
 from trajopt.errors import InputError
 from trajopt.formation import as_edges, guarded_pairs, relative_directions
-from trajopt.scenario import Scenario
+from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State, plant_step
 
 Array = NDArray[np.float64]
@@ -475,7 +475,8 @@ class IpoptMPC:
         shooting: Literal["multiple", "single"] = "multiple",
         min_separation: float = DEFAULT_SEPARATION,
     ) -> None:
-        for key, val in (("horizon", horizon), ("starts", starts), ("max_iter", max_iter)):
+        horizon = check_horizon(horizon)
+        for key, val in (("starts", starts), ("max_iter", max_iter)):
             if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
                 raise InputError(f"{key} must be an integer >= 1, got {val!r}")
         if terminal not in (None, "lqr"):
