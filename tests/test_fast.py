@@ -394,3 +394,33 @@ def test_scaling_fit_and_budget_skip(monkeypatch):
     assert all(r["predicted_s"] * 2 > 30.0 and "not run" in r["reason"] for r in skipped)
     assert [r["agents"] * r["horizon"] for r in rows] == sorted(r["agents"] * r["horizon"]
                                                                for r in rows)  # fmt: skip
+
+
+def test_large_programs_use_faer_and_it_gives_the_same_solution():
+    """The KKT solver is chosen by size (faer on one thread from N H = 600 with H >= 10, measured
+    1.4-1.9x faster there, slower below); both factorisations solve the same program: on the same
+    step data (lockstep nominal) the optima agree to 1e-6 relative and the first inputs to 1e-3
+    (the program is only weakly convex in the inputs, W = 0.01 I: a 1e-7 relative objective
+    difference allows input differences of order 1e-4; measured 2.3e-6)."""
+    from trajopt.controllers.convex import FAER_MIN_NH, linear_solver_settings
+
+    assert linear_solver_settings(7, 10) == {}
+    assert linear_solver_settings(60, 10) == {"direct_solve_method": "faer", "max_threads": 1}
+    assert linear_solver_settings(FAER_MIN_NH, 5) == {}  # short horizons stay on QDLDL
+    sc = S.paper_rigid(1)
+    st = State(0, sc.positions, sc.rotations)
+    q = ConvexMPC(horizon=3)
+    f = ConvexMPC(horizon=3, solver_options={"direct_solve_method": "faer", "max_threads": 1})
+    for c in (q, f):
+        c.reset(sc)
+    pv = pw = np.zeros(0)
+    for k in range(3):
+        vq, wq, iq = q.step(st)
+        f._plan_v, f._plan_w = (None, None) if k == 0 else (pv.copy(), pw.copy())
+        vf, wf, i_f = f.step(st)
+        pv, pw = q._plan_v, q._plan_w
+        assert (iq["linear_solver"], i_f["linear_solver"]) == ("qdldl", "faer")
+        assert iq["status"] == i_f["status"] == "optimal"
+        assert abs(iq["objective"] - i_f["objective"]) <= 1e-6 * abs(iq["objective"])
+        assert max(np.abs(vq - vf).max(), np.abs(wq - wf).max()) < 1e-3
+        st = State(k + 1, *plant_step(st.positions, st.rotations, vq, wq, sc.step))

@@ -100,6 +100,21 @@ CLARABEL_SETTINGS: dict[str, Any] = {
     "tol_gap_abs": 1e-7,
     "tol_gap_rel": 1e-7,
 }
+#: Programs with ``N H >= FAER_MIN_NH`` and ``H >= FAER_MIN_H`` use Clarabel's supernodal faer
+#: factorisation on one thread instead of QDLDL. Measured (one step, same data, 2-core machine;
+#: faer time / QDLDL time): N H = 600 or more with H >= 10: 0.72 (N=30, H=20), 0.65 (60, 10),
+#: 0.53 (100, 10); below: 1.07 (7, 20), 1.19 (30, 10), 1.11 (15, 20), 2.6 (30, 5), 1.5 (100, 5),
+#: 0.96 (300, 5). Two faer threads were slower still (1.2-2.2x QDLDL) on two cores.
+FAER_MIN_NH = 600
+FAER_MIN_H = 10
+
+
+def linear_solver_settings(n: int, horizon: int) -> dict[str, Any]:
+    """Clarabel's KKT solver for a program of ``n`` agents and ``horizon`` stages (QDLDL, or faer
+    on one thread for the large ones, :data:`FAER_MIN_NH`); ``solver_options`` override it."""
+    if n * horizon >= FAER_MIN_NH and horizon >= FAER_MIN_H:
+        return {"direct_solve_method": "faer", "max_threads": 1}
+    return {}
 #: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
 #: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
 #: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).
@@ -584,7 +599,13 @@ class ConvexMPC:
         """
         prog = self._program
         assert prog is not None
-        base = {**CLARABEL_SETTINGS, **self.solver_options}
+        s = self.scenario
+        assert s is not None
+        base = {
+            **CLARABEL_SETTINGS,
+            **linear_solver_settings(s.n, self.horizon),
+            **self.solver_options,
+        }
         attempts = [base] + [{**base, **retry} for retry in RETRY_SETTINGS]
         status, stats = "solver_error", {}
         statuses: list[str] = []
@@ -632,6 +653,7 @@ class ConvexMPC:
         if status in ("optimal", "optimal_inaccurate"):
             stats.pop("error", None)
         stats["attempt_statuses"] = statuses
+        stats["linear_solver"] = str(base.get("direct_solve_method", "auto"))
         # Clarabel's own word (cvxpy's status maps several onto one), None after an exception
         stats["attempt_solver_statuses"] = words
         stats["solver_status"] = words[stats.get("used_attempt", len(words)) - 1]
