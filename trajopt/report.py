@@ -224,6 +224,18 @@ class Table:
         fm = list(self.formats) if self.formats else [None] * len(self.columns)
         return [[_fmt(v, f) for v, f in zip(row, fm, strict=True)] for row in self.rows]
 
+    def to_markdown(self) -> str:
+        """The table as Markdown: bold title, caption, then a pipe table of :meth:`cells` (for
+        notebooks; ``|`` inside a cell is escaped)."""
+
+        def row(cells: Sequence[str]) -> str:
+            return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+        head = f"**{self.title}.** {self.caption}".rstrip()
+        body = [row(self.columns), "|" + "---|" * len(self.columns)]
+        body += [row(r) for r in self.cells()]
+        return head + "\n\n" + "\n".join(body)
+
 
 def as_table(obj: Any, default_title: str = "results") -> Table:
     """A :class:`Table` from a Table, a mapping of its fields, or a pandas DataFrame."""
@@ -1242,6 +1254,29 @@ def run_controllers(scenario: Any, cfg: ReportConfig) -> list[Run]:
     return runs
 
 
+def controller_table(
+    runs: Sequence[Any], scenario: Any, title: str | None = None, csv: str | None = None
+) -> Table:
+    """The report's controller comparison (:data:`CONTROLLER_COLUMNS`) for :class:`Run` objects
+    or plain trajectories (labelled by ``meta["label"]``, else the controller name) on one
+    scenario: final error, steps to 1e-6, energy and total cost (eq. (17)), shape residual
+    against the desired formation, median solve time, failed steps, stop reason."""
+    items = [
+        r
+        if isinstance(r, Run)
+        else Run(r.controller, str(r.meta.get("label", r.controller)), None, trajectory=r)
+        for r in runs
+    ]
+    return Table(
+        title or f"Controllers on {scenario.name}",
+        CONTROLLER_COLUMNS,
+        _controller_rows(items, scenario),
+        caption="Steps to 1e-6: first step with bearing error below 1e-6 ('-': never).",
+        csv=csv,
+        fontsize=7.0,
+    )
+
+
 def _controller_rows(runs: list[Run], scenario: Any) -> list[list[Any]]:
     from trajopt import plots
 
@@ -1337,17 +1372,11 @@ def section_formation(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
         runs = run_controllers(sc, cfg)
         ok = [r for r in runs if r.ok]
         slug = sc.name.replace("-", "_")
-        rows = _controller_rows(runs, sc)
-        pdf.table(
-            Table(
-                f"Controllers on {sc.name}, {cfg.steps} steps",
-                CONTROLLER_COLUMNS,
-                rows,
-                caption="Steps to 1e-6: first step with bearing error below 1e-6 ('-': never).",
-                csv=f"controllers_{slug}.csv",
-                fontsize=7.0,
-            )
+        table = controller_table(
+            runs, sc, f"Controllers on {sc.name}, {cfg.steps} steps", f"controllers_{slug}.csv"
         )
+        rows = table.rows
+        pdf.table(table)
         if ok:
             agents = [f"omega_norm_agent{i + 1}" for i in range(sc.n)]
 

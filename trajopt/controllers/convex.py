@@ -115,6 +115,8 @@ def linear_solver_settings(n: int, horizon: int) -> dict[str, Any]:
     if n * horizon >= FAER_MIN_NH and horizon >= FAER_MIN_H:
         return {"direct_solve_method": "faer", "max_threads": 1}
     return {}
+
+
 #: Price of a violated separation, per unit of violation RELATIVE to ``d_safe`` (exact penalty; the
 #: slack is ``sigma / d_safe``, so the price per unit length is ``SEPARATION_PENALTY / d_safe``,
 #: which scales like the bearing-cost gradient ``~ 1 / distance`` and stays exact at any scale).
