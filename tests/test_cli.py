@@ -227,6 +227,8 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
         "cfg_bigsteps": head + 'controllers = ["gradient"]\nsteps = 1000000000000\n',
         "cfg_bighorizon": head + 'controllers = ["mpc"]\nhorizons = [100000000000]\n',
         "afile": "not a directory\n",
+        "cfg_gradhorizon": head + 'controllers = ["gradient"]\nhorizons = [3]\n',
+        "negseed": good.replace("seed = 0", "seed = -5"),
     }
     out = {}
     for name, text in files.items():
@@ -244,7 +246,7 @@ BAD = [
     ([*SIM, "{malformed}"], ["malformed.toml", "malformed TOML"]),
     ([*SIM, "{wrongtype}"], ["wrongtype.toml", "'steps'", "int"]),
     ([*SIM, "{reflection}"], ["reflection.toml", "agent 1 is a reflection", "det = -1"]),
-    ([*SIM, "{dir}"], ["adir.toml", "cannot read"]),
+    ([*SIM, "{dir}"], ["adir.toml", "is a directory"]),
     ([*SIM, "nonsense"], ["unknown scenario 'nonsense'"]),
     ([*SIM, "random-rigid-2"], ["random-rigid-2", "N must be in 3..200"]),
     (["simulate", "--scenario", "paper", "--controller", "pid"], ["unknown controller 'pid'"]),
@@ -258,6 +260,9 @@ BAD = [
     ([*SIM, "paper-rigid", "--steps", "\uff13"], ["--steps", "must be an integer"]),
     ([*SIM, "paper-rigid", "--out", "{afile}"], ["--out", "afile.toml is not a directory"]),
     (["sweep", "--config", "{cfg_bigrandom}"], ["random-rigid-999999", "3..200"]),
+    (["sweep", "--config", "{cfg_gradhorizon}"], ["'horizons'", "none of the controllers"]),
+    ([*SIM, "{negseed}"], ["negseed.toml", "seed: must be >= 0"]),
+    ([*SIM, "{tmp}"], ["--scenario", "is a directory"]),
     (["sweep", "--config", "{cfg_digits}"], ["item 0", "unknown scenario"]),
     (["sweep", "--config", "{cfg_bigsteps}"], ["'steps'", "1..100000000"]),
     (["sweep", "--config", "{cfg_bighorizon}"], ["'horizons' item 0", "at most 1000"]),
@@ -473,3 +478,23 @@ def test_cli_runs_blas_on_one_thread_unless_told_otherwise():
         text=True,
     )
     assert out.stdout.split() == ["2", "1", "2", "True"]
+
+
+def test_seed_with_a_scenario_file_is_warned_not_silently_ignored(scenario_file, capsys):
+    """Regression (CLI review): --seed with a scenario file was silently ignored."""
+    rc, _, err = call(
+        capsys,
+        "simulate",
+        "--scenario",
+        str(scenario_file),
+        "--controller",
+        "gradient",
+        "--steps",
+        "2",
+        "--seed",
+        "5",
+    )
+    assert rc == 0
+    assert err.strip().splitlines() == [
+        f"warning: --seed 5 ignored: {scenario_file} holds its own state"
+    ]

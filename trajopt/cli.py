@@ -99,7 +99,7 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed",
         type=_int_at_least(0, "seed"),
-        default=0,
+        default=None,
         help="seed of a built-in scenario's random initial state (default 0; a file has its own)",
     )
     p.add_argument(
@@ -243,9 +243,13 @@ def _load_scenario(args: argparse.Namespace):
     from trajopt.sweep import is_scenario_file
 
     value = args.scenario
+    if Path(value).is_dir():
+        raise UsageError(f"--scenario: {value} is a directory, give a .toml file or a name")
     if is_scenario_file(value):
+        if args.seed is not None:
+            warnings.warn(f"--seed {args.seed} ignored: {value} holds its own state", stacklevel=2)
         return load(value)
-    return named(value, args.seed)
+    return named(value, 0 if args.seed is None else args.seed)
 
 
 def _make_controller(name: str, horizon: int | None):

@@ -285,6 +285,8 @@ class Scenario:
             isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
         ):
             raise ScenarioError(f"seed: expected an integer, got {type(self.seed).__name__}")
+        if self.seed is not None and self.seed < 0:  # as --seed and sweep seeds (regression)
+            raise ScenarioError(f"seed: must be >= 0, got {self.seed}")
         if not isinstance(self.name, str):
             raise ScenarioError(f"name: expected a string, got {type(self.name).__name__}")
         if self.desired_positions is not None:

@@ -363,6 +363,12 @@ def config_from_dict(
         scenario_mod.check_horizon(v, f"{where}: key 'horizons' item {k}")
 
     horizons = _list_of(s, "horizons", int, where, check_horizon)
+    if horizons is not None and not any(c in HORIZON_CONTROLLERS for c in controllers):
+        # as the command line refuses --horizon for them; it was silently ignored (regression)
+        raise InputError(
+            f"{where}: key 'horizons': none of the controllers takes a horizon (only "
+            f"{', '.join(HORIZON_CONTROLLERS)} do)"
+        )
 
     steps = s.get("steps")
     if steps is not None:
