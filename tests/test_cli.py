@@ -246,7 +246,7 @@ BAD = [
     ([*SIM, "{malformed}"], ["malformed.toml", "malformed TOML"]),
     ([*SIM, "{wrongtype}"], ["wrongtype.toml", "'steps'", "int"]),
     ([*SIM, "{reflection}"], ["reflection.toml", "agent 1 is a reflection", "det = -1"]),
-    ([*SIM, "{dir}"], ["adir.toml", "is a directory"]),
+    ([*SIM, "{dir}"], ["adir.toml", "cannot read"]),
     ([*SIM, "nonsense"], ["unknown scenario 'nonsense'"]),
     ([*SIM, "random-rigid-2"], ["random-rigid-2", "N must be in 3..200"]),
     (["simulate", "--scenario", "paper", "--controller", "pid"], ["unknown controller 'pid'"]),
@@ -498,3 +498,51 @@ def test_seed_with_a_scenario_file_is_warned_not_silently_ignored(scenario_file,
     assert err.strip().splitlines() == [
         f"warning: --seed 5 ignored: {scenario_file} holds its own state"
     ]
+
+
+def test_review_regressions_names_huge_toml_integers_and_long_digit_names(
+    tmp_path, capsys, monkeypatch
+):
+    """Found by an independent review of this session's changes:
+    * a directory named like a built-in scenario (e.g. made by ``--out paper-rigid``) shadowed it;
+    * a TOML integer of more than 4300 digits (tomllib's own ValueError, not TOMLDecodeError)
+      became an internal error instead of bad input;
+    * ``random-rigid-<5000 digits>`` in a sweep did the same (int() refused the digits)."""
+    monkeypatch.chdir(tmp_path)
+    rc, out, err = call(
+        capsys,
+        "simulate",
+        "--scenario",
+        "paper-rigid",
+        "--controller",
+        "gradient",
+        "--steps",
+        "2",
+        "--out",
+        "paper-rigid",
+    )
+    assert rc == 0, err
+    assert (tmp_path / "paper-rigid" / "trajectory.npz").exists()
+    rc, _, err = call(
+        capsys, "simulate", "--scenario", "paper-rigid", "--controller", "gradient", "--steps", "2"
+    )
+    assert rc == 0, err
+    good = dumps_toml(paper_rigid(0).to_dict())
+    (tmp_path / "huge.toml").write_text(good.replace("seed = 0", "seed = " + "9" * 5000))
+    rc, _, err = call(capsys, "simulate", "--scenario", "huge.toml", "--controller", "gradient")
+    assert rc == 2 and err.startswith("error: huge.toml: malformed TOML"), err
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(
+        '[sweep]\nscenarios = ["random-rigid-' + "9" * 5000 + '"]\ncontrollers = ["gradient"]\n'
+    )
+    rc, _, err = call(capsys, "sweep", "--config", str(cfg))
+    assert rc == 2 and "unknown scenario" in err and len(err.splitlines()) == 1, err
+    (tmp_path / "hugecfg.toml").write_text(
+        '[sweep]\nscenarios = ["paper"]\ncontrollers = ["gradient"]\nsteps = ' + "9" * 5000
+    )
+    rc, _, err = call(capsys, "sweep", "--config", "hugecfg.toml")
+    assert rc == 2 and "malformed TOML" in err, err
+    rc, _, err = call(
+        capsys, "simulate", "--scenario", "random-rigid-\u0665", "--controller", "gradient"
+    )
+    assert rc == 2 and "unknown scenario" in err, err

@@ -382,3 +382,21 @@ def test_cli_report_with_a_failed_section_prints_one_line(tmp_path, monkeypatch,
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and err[0].startswith("error: report sections failed")
     assert (tmp_path / "t.pdf").is_file()  # written, with the failed page
+
+
+def test_table_to_markdown_one_line_per_row_and_one_period():
+    """Table.to_markdown (used by the notebooks): a newline inside a cell stays in its row, '|'
+    is escaped, and a title that ends in '.' does not get a second one."""
+    from trajopt.report import Table
+
+    t = Table("Runs.", ["a", "b"], [["x\ny", "p|q"], [1.5, None]], caption="Cap.")
+    md = t.to_markdown()
+    lines = md.splitlines()
+    assert lines[0] == "**Runs.** Cap."
+    assert lines[2:] == [
+        "| a | b |",
+        "|---|---|",
+        "| x y | p\\|q |",
+        f"| {t.cells()[1][0]} | {t.cells()[1][1]} |",
+    ]
+    assert Table("Runs", ["a"], [["1"]]).to_markdown().startswith("**Runs.**")

@@ -239,17 +239,20 @@ def _progress(args: argparse.Namespace) -> bool:
 
 
 def _load_scenario(args: argparse.Namespace):
-    from trajopt.scenario import load, named
+    from trajopt.scenario import BUILTINS, load, named
     from trajopt.sweep import is_scenario_file
 
     value = args.scenario
-    if Path(value).is_dir():
-        raise UsageError(f"--scenario: {value} is a directory, give a .toml file or a name")
     if is_scenario_file(value):
         if args.seed is not None:
             warnings.warn(f"--seed {args.seed} ignored: {value} holds its own state", stacklevel=2)
         return load(value)
-    return named(value, 0 if args.seed is None else args.seed)
+    seed = 0 if args.seed is None else args.seed
+    if value in BUILTINS or value.startswith("random-rigid-"):  # a name wins over a directory
+        return named(value, seed)
+    if Path(value).is_dir():
+        raise UsageError(f"--scenario: {value} is a directory, give a .toml file or a name")
+    return named(value, seed)
 
 
 def _make_controller(name: str, horizon: int | None):

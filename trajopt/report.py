@@ -229,9 +229,14 @@ class Table:
         notebooks; ``|`` inside a cell is escaped)."""
 
         def row(cells: Sequence[str]) -> str:
-            return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+            return (
+                "| "
+                + " | ".join(" ".join(str(c).split()).replace("|", "\\|") for c in cells)
+                + " |"
+            )
 
-        head = f"**{self.title}.** {self.caption}".rstrip()
+        title = self.title if self.title.endswith(".") else self.title + "."
+        head = f"**{title}** {self.caption}".rstrip()
         body = [row(self.columns), "|" + "---|" * len(self.columns)]
         body += [row(r) for r in self.cells()]
         return head + "\n\n" + "\n".join(body)

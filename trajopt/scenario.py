@@ -476,8 +476,8 @@ def load(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: cannot read ({exc})") from None
     try:
         d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: malformed TOML ({exc})") from None
+    except ValueError as exc:  # TOMLDecodeError, and tomllib's 4300-digit integer limit
+        raise ScenarioError(f"{path}: malformed TOML ({' '.join(str(exc).split())})") from None
     return from_dict(d, source=str(path), _stacklevel=3)
 
 
@@ -674,10 +674,10 @@ def named(name: str, seed: int = 0) -> Scenario:
     if name in BUILTINS:
         return BUILTINS[name](seed)
     if name.startswith("random-rigid-"):
-        try:
-            n = int(name.removeprefix("random-rigid-"))
-        except ValueError:
-            raise ScenarioError(f"unknown scenario '{name}'") from None
+        digits = name.removeprefix("random-rigid-")
+        if not (digits.isascii() and digits.isdigit()):  # int() also reads other scripts' digits
+            raise ScenarioError(f"unknown scenario '{name}'")
+        n = int(digits) if len(digits) <= 6 else RANDOM_RIGID_MAX_AGENTS + 1  # no 5000-digit int
         if not 3 <= n <= RANDOM_RIGID_MAX_AGENTS:
             # random_rigid's dense rigidity test grows like n^3 (10 minutes at n = 300)
             raise ScenarioError(

@@ -373,8 +373,8 @@ def outcome(record: Mapping[str, Any]) -> str:
         return "error"
     if record.get("converged"):
         return "converged"
-    if str(record.get("stop_reason") or "").startswith("collision"):
-        return "collision"
+    if str(record.get("stop_reason") or "").startswith(("collision", "nonfinite_state")):
+        return "collision"  # the simulator refused the step (an edge too short, or overflow)
     if (record.get("optimal_fraction") or 0.0) < 1.0:
         return "solver failures"
     steps = int(record.get("steps_run") or 0)

@@ -136,7 +136,7 @@ def check_jobs(jobs: object) -> int:
     return jobs
 
 
-_RANDOM_RE = re.compile(r"^random-rigid-([0-9]+)$")  # ASCII digits only (int() takes others)
+_RANDOM_RE = re.compile(r"^random-rigid-([0-9]{1,6})$")  # ASCII digits only (int() takes others)
 _CONFIG_KEYS = {
     "name",
     "scenarios",
@@ -444,8 +444,8 @@ def load_config(path: str | Path) -> SweepConfig:
         raise InputError(f"{path}: cannot read ({exc})") from None
     try:
         doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: malformed TOML ({exc})") from None
+    except ValueError as exc:  # TOMLDecodeError, and tomllib's 4300-digit integer limit
+        raise InputError(f"{path}: malformed TOML ({' '.join(str(exc).split())})") from None
     return config_from_dict(doc, source=str(path), base_dir=path.resolve().parent)
 
 
