@@ -739,12 +739,16 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     )
     pdf.paragraph(
         "Why the targets are missed where they are: each interior-point iteration factorises "
-        "the KKT system, whose fill is set by the coupling inside a stage (every pair of agents "
-        "for N <= 20, the measured neighbours beyond, and the lifted attitude blocks tied to "
-        "both positions of each edge) and along the horizon; on a 3-D neighbourhood graph the "
-        "separators grow like a power of N H, so the time grows faster than linearly. The "
-        "cvxpy route spends most of its time in the same solver on a larger formulation, which "
-        "bounds the speed-up; the rest is its per-step canonicalisation."
+        "the KKT system, whose fill is set by the coupling inside a stage (the bearing rows tie "
+        "each edge's two positions to the measuring agent's lifted attitude; the separation "
+        "rows matter little: removing all of them changed the 7-agent step by 1.5%) and along "
+        "the horizon; on a 3-D neighbourhood graph the separators grow like a power of N H, so "
+        "the time grows faster than linearly. From N H >= 600 (H >= 10) the supernodal faer "
+        "factorisation is used, 1.4-1.9x faster there than QDLDL. The cvxpy route spends most "
+        "of its time in the same solver on a larger formulation, which bounds the speed-up; the "
+        "rest is its per-step canonicalisation. A first-order solver (SCS, warm-started) was "
+        "2-3x slower than Clarabel on the 7-agent step (docstring of "
+        "trajopt/controllers/fast.py)."
     )
     summary["scaling"] = [
         {k: r.get(k) for k in ("agents", "horizon", "median_s", "peak_memory_mb", "skipped")}
