@@ -219,25 +219,17 @@ def _eig_top_rows(S: Array, iters: int = 10) -> tuple[Array, Array]:
 _TRANSPOSE16 = np.arange(16).reshape(4, 4).T.ravel()
 
 
+#: Column pairs of the six 2 x 2 minors of two rows, in the order the Laplace expansion uses.
+_MINOR_COLUMNS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
 def _minors(a: list[list[Array]]) -> tuple[list[Array], list[Array]]:
     """The 2 x 2 minors of rows 0-1 (``s``) and rows 2-3 (``c``) of a 4 x 4 matrix."""
-    s = [
-        a[0][0] * a[1][1] - a[1][0] * a[0][1],
-        a[0][0] * a[1][2] - a[1][0] * a[0][2],
-        a[0][0] * a[1][3] - a[1][0] * a[0][3],
-        a[0][1] * a[1][2] - a[1][1] * a[0][2],
-        a[0][1] * a[1][3] - a[1][1] * a[0][3],
-        a[0][2] * a[1][3] - a[1][2] * a[0][3],
-    ]
-    c = [
-        a[2][0] * a[3][1] - a[3][0] * a[2][1],
-        a[2][0] * a[3][2] - a[3][0] * a[2][2],
-        a[2][0] * a[3][3] - a[3][0] * a[2][3],
-        a[2][1] * a[3][2] - a[3][1] * a[2][2],
-        a[2][1] * a[3][3] - a[3][1] * a[2][3],
-        a[2][2] * a[3][3] - a[3][2] * a[2][3],
-    ]
-    return s, c
+
+    def of_rows(r0: list[Array], r1: list[Array]) -> list[Array]:
+        return [r0[i] * r1[j] - r1[i] * r0[j] for i, j in _MINOR_COLUMNS]
+
+    return of_rows(a[0], a[1]), of_rows(a[2], a[3])
 
 
 def _adjugate_diagonal(a: list[list[Array]], s: list[Array], c: list[Array]) -> list[Array]:

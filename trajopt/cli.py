@@ -51,12 +51,17 @@ class _Parser(argparse.ArgumentParser):
 
 
 # ---------------------------------------------------------------------- argument types
+def _ascii_int(text: str, what: str) -> int:
+    """``text`` as an integer written in ASCII digits (int() also reads other scripts' digits:
+    '\u0663' is 3), else the argparse error naming ``what``."""
+    if not (text.isascii() and text.strip().lstrip("+-").isdigit()):
+        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}")
+    return int(text)
+
+
 def _int_at_least(low: int, what: str, high: int | None = None):
     def parse(text: str) -> int:
-        # ASCII digits only: int() also reads other scripts' digits ('\u0663' is 3)
-        if not (text.isascii() and text.strip().lstrip("+-").isdigit()):
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}")
-        value = int(text)
+        value = _ascii_int(text, what)
         if value < low:
             raise argparse.ArgumentTypeError(f"{what} must be >= {low}, got {value}")
         if high is not None and value > high:
@@ -69,9 +74,7 @@ def _int_at_least(low: int, what: str, high: int | None = None):
 
 
 def _jobs(text: str) -> int:
-    if not (text.isascii() and text.strip().lstrip("+-").isdigit()):
-        raise argparse.ArgumentTypeError(f"jobs must be an integer, got {text!r}")
-    value = int(text)
+    value = _ascii_int(text, "jobs")
     if (value < 1 and value != -1) or value > MAX_JOBS:
         raise argparse.ArgumentTypeError(
             f"jobs must be in 1..{MAX_JOBS}, or -1 for all cores, got {str(value)[:20]}"
@@ -247,12 +250,10 @@ def _load_scenario(args: argparse.Namespace):
         if args.seed is not None:
             warnings.warn(f"--seed {args.seed} ignored: {value} holds its own state", stacklevel=2)
         return load(value)
-    seed = 0 if args.seed is None else args.seed
-    if value in BUILTINS or value.startswith("random-rigid-"):  # a name wins over a directory
-        return named(value, seed)
-    if Path(value).is_dir():
+    is_name = value in BUILTINS or value.startswith("random-rigid-")  # wins over a directory
+    if not is_name and Path(value).is_dir():
         raise UsageError(f"--scenario: {value} is a directory, give a .toml file or a name")
-    return named(value, seed)
+    return named(value, 0 if args.seed is None else args.seed)
 
 
 def _make_controller(name: str, horizon: int | None):
@@ -607,17 +608,12 @@ def _internal_error(exc: Exception) -> int:
     ``TRAJOPT_TRACEBACK=1``. Before, any ``ValueError`` raised deep inside a run (a program fault)
     was reported as bad input with status 2."""
     import os
+    import traceback
 
     if os.environ.get("TRAJOPT_TRACEBACK") == "1":
-        import traceback
-
         traceback.print_exception(exc, file=sys.stderr)
-    where = ""
-    tb = exc.__traceback__
-    while tb is not None and tb.tb_next is not None:
-        tb = tb.tb_next
-    if tb is not None:
-        where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" at {Path(frames[-1].filename).name}:{frames[-1].lineno}" if frames else ""
     print(
         f"internal error: {type(exc).__name__}{where}: {_one_line(str(exc))} (a fault of "
         "trajopt or a library under it, not of the input; TRAJOPT_TRACEBACK=1 prints the "

@@ -772,7 +772,7 @@ class _TrajoptClarabel(CLARABEL):
         return "TRAJOPT_CLARABEL"  # a custom solver must not reuse a built-in name
 
     def invert(self, solution: Any, inverse_data: Any) -> Any:
-        self.last_word = str(solution.status).split(".")[-1]
+        self.last_word = fast.status_word(solution.status)
         return super().invert(solution, inverse_data)
 
 

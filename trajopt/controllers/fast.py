@@ -113,6 +113,11 @@ _IMMUTABLE_SETTINGS = (
 _ZERO_ROWS = ("att", "pos", "fix", "res", "term")
 
 
+def status_word(status: object) -> str:
+    """Clarabel's status word (``"Solved"``, ``"AlmostSolved"``, ...) of a solution's status."""
+    return str(status).split(".")[-1]
+
+
 class SolverError(RuntimeError):
     """Clarabel refused the data or failed inside (reported as status ``solver_error``)."""
 
@@ -357,7 +362,7 @@ class ConicProblem:
             if isinstance(exc, Exception):
                 raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
             raise SolverError(f"Clarabel panicked: {exc}") from None
-        word = str(sol.status).split(".")[-1]
+        word = status_word(sol.status)
         self.solver_word = word
         self.status = STATUS_MAP.get(word, "solver_error")
         self.solver_stats = SolverStats(int(sol.iterations), float(sol.solve_time))

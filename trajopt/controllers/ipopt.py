@@ -143,7 +143,7 @@ class _Problem:
 
     n: int
     m: int
-    q: int  # guarded pairs (separation rows per stage)
+    pairs: Array  # (q, 2) guarded pairs (formation.guarded_pairs): the separation rows
     horizon: int
     terminal: str | None
     shooting: str
@@ -187,6 +187,11 @@ class _Problem:
                 "hess_l", [w, P, lam], [ca.hessian(lag, w)[0]]
             )
         return self._derivatives["hess_l"]
+
+    @property
+    def q(self) -> int:
+        """Number of guarded pairs: separation rows per stage."""
+        return len(self.pairs)
 
     # layout: MS stacks per stage [u_k (6n), x_{k+1} (12n)]; SS stacks [u_k] only
     def stage_size(self) -> int:
@@ -361,7 +366,7 @@ def build_problem(
     prob = _Problem(
         n=n,
         m=m,
-        q=len(pairs),
+        pairs=pairs,
         horizon=H,
         terminal=terminal,
         shooting=shooting,
@@ -507,7 +512,6 @@ class IpoptMPC:
         self._lam_g: Array | None = None
         self._lam_x: Array | None = None
         self._radius = 0.0
-        self._pairs = np.zeros((0, 2), dtype=int)
 
     # ---------------------------------------------------------------- set-up
     def reset(self, scenario: Scenario) -> None:
@@ -526,10 +530,10 @@ class IpoptMPC:
         self._rng = np.random.default_rng(self.seed)
         self.plan = None
         self._lam_g = self._lam_x = None
-        self._pairs = guarded_pairs(scenario.n, scenario.edges)
+        pairs = self.problem.pairs  # the rows the NLP was built with
         self._radius = 0.0
-        if len(self._pairs):
-            _, d0 = relative_directions(scenario.positions, self._pairs)
+        if len(pairs):
+            _, d0 = relative_directions(scenario.positions, pairs)
             self._radius = self.min_separation * float(d0.min())
 
     def parameters(self, positions: Array, rotations: Array, M: Array | None = None) -> Array:
@@ -544,7 +548,7 @@ class IpoptMPC:
             [s.step],
         ]
         if prob.separation:
-            _, d = relative_directions(positions, self._pairs)
+            _, d = relative_directions(positions, prob.pairs)
             parts.append(np.minimum(self._radius, d) ** 2)
         if prob.terminal == "lqr":
             if M is None:
