@@ -202,6 +202,11 @@ BAD_SCENARIOS = [
         r"^W2: weight matrix is not symmetric",
     ),
     ("W1 as text", _set("W1", "identity"), r"^W1: expected numbers of shape \(3, 3\)"),
+    (
+        "W1 = 1e308 I (regression: accepted, energy inf)",
+        _set("W1", 1e308 * np.eye(3)),
+        r"^W1: weight matrix entries must be at most 1e\+100 \(got 1e\+308",
+    ),
     ("v_max NaN", _set("v_max", math.nan), r"^v_max: must be positive, got nan"),
     ("omega_max NaN", _set("omega_max", np.float64("nan")), r"^omega_max: must be positive"),
     ("v_max -inf", _set("v_max", -math.inf), r"^v_max: must be positive, got -inf"),

@@ -101,9 +101,16 @@ def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
             )
 
 
+#: Largest entry of a weight matrix: beyond it the energy ``eps/2 v^T W v`` of eq. (17)
+#: overflows for ordinary inputs (``W = 1e308 I`` was accepted and gave an energy of inf) and the
+#: conic programs' data span more than a double can hold next to the bearing terms.
+MAX_WEIGHT = 1e100
+
+
 def check_spd(name: str, W: Array) -> None:
-    """Raise unless ``W`` is symmetric positive definite (tests on ``W / max|W|``, so the verdict
-    does not depend on the units of the weight)."""
+    """Raise unless ``W`` is symmetric positive definite with entries at most
+    :data:`MAX_WEIGHT` (tests on ``W / max|W|``, so the verdict does not depend on the units of
+    the weight)."""
     scale = float(np.abs(W).max())
     if scale == 0:
         raise ScenarioError(f"{name}: weight matrix is not positive definite (W = 0)")
@@ -117,6 +124,11 @@ def check_spd(name: str, W: Array) -> None:
     if eig[0] <= 0:
         raise ScenarioError(
             f"{name}: weight matrix is not positive definite (min eig {eig[0] * scale:.3g})"
+        )
+    if scale > MAX_WEIGHT:
+        raise ScenarioError(
+            f"{name}: weight matrix entries must be at most {MAX_WEIGHT:g} (got {scale:.3g}: "
+            "the energy would overflow; rescale the cost)"
         )
 
 
