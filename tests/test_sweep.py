@@ -576,6 +576,27 @@ def test_sweep_error_message_counts_finished(tmp_path, monkeypatch):
         run_sweep(small_config(), tmp_path, progress=False)
 
 
+def test_program_fault_in_the_machinery_does_not_suggest_resuming(tmp_path, monkeypatch):
+    """Regression: any fault in the sweep machinery ended with "run the same command again to
+    resume", also a program fault that a resume repeats. A machine failure (OSError above) keeps
+    the hint; a program fault names its place and says a resume will likely stop the same way."""
+
+    def broken(*a, **k):
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(sweep, "write_results_csv", broken)
+    with pytest.raises(SweepError) as info:
+        run_sweep(small_config(), tmp_path, progress=False)
+    msg = str(info.value)
+    assert "TypeError: a bug" in msg and "4 of 4 runs finished" in msg
+    assert "program fault at test_sweep.py:" in msg and "stop the same way" in msg
+    assert "run the same command again" not in msg
+    monkeypatch.setattr(sweep, "write_results_csv", lambda *a, **k: (_ for _ in ()).throw(
+        MemoryError()))  # fmt: skip
+    with pytest.raises(SweepError, match="run the same command again to resume"):
+        run_sweep(small_config(), tmp_path, progress=False)
+
+
 def test_two_sweeps_never_share_an_output_directory(tmp_path):
     import fcntl
 

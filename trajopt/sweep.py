@@ -71,6 +71,7 @@ import statistics
 import threading
 import time
 import tomllib
+import traceback
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
@@ -801,6 +802,27 @@ def _read_all(out: Path, items: Sequence[Any]) -> list[dict[str, Any]]:
     return results  # type: ignore[return-value]
 
 
+#: Exceptions of the machine or its processes, not of this code: a resume can get past them.
+_ENVIRONMENTAL_NAMES = frozenset(
+    {
+        "TerminatedWorkerError",  # joblib/loky: a worker died (killed, out of memory)
+        "BrokenProcessPool",
+        "CommClosedError",  # dask.distributed: a scheduler or worker connection was lost
+        "KilledWorker",
+        "TimeoutError",
+        "CancelledError",
+    }
+)
+
+
+def _environmental(exc: BaseException) -> bool:
+    """Whether ``exc`` is a failure of the machine (disk, memory, processes, network) rather than
+    a program fault; only then can running the sweep again be expected to get further."""
+    if isinstance(exc, OSError | MemoryError | TimeoutError):
+        return True
+    return any(t.__name__ in _ENVIRONMENTAL_NAMES for t in type(exc).__mro__)
+
+
 def _drive(
     iterate: Callable[[], Iterator[dict[str, Any]]],
     collect: Callable[[], Any],
@@ -872,9 +894,18 @@ def _drive(
                 msg = "a worker process was terminated" + (
                     f" (exit codes {codes.group(1)})" if codes else ""
                 )
+            why = hint
+            if not _environmental(exc):
+                # a fault in this code, not in the machine: a resume would stop the same way
+                tb = traceback.extract_tb(exc.__traceback__)
+                where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+                why = (
+                    f"this is a program fault{where}, not a machine failure: resuming keeps the "
+                    "finished runs but will likely stop the same way; please report it"
+                )
             raise SweepError(
                 f"{label} stopped ({type(exc).__name__}: {msg}); {finished()} of {total} runs "
-                f"finished (in {out / 'runs'}); {hint}"
+                f"finished (in {out / 'runs'}); {why}"
             ) from exc
     return computed, collected
 
