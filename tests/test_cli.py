@@ -375,11 +375,18 @@ def test_bench_prints_table_and_writes_json(tmp_path, capsys, monkeypatch):
                 "objective_rel_diff"):  # fmt: skip
         assert key in m, key
     assert m["agents"] == 7 and m["horizon"] == 2 and m["objective_rel_diff"] < 1e-6
+    k = m["kkt"]  # the factorisation-work lower bound of the fast step
+    assert "KKT system: order" in out and "a lower bound for any interior-point step" in out
+    assert k["nnz_L"] > 0 and k["multiply_adds"] > 0 and k["iterations_median"] >= 1
+    assert k["step_bound_s"] == pytest.approx(
+        (k["iterations_median"] + 1) * k["multiply_adds"] / k["dense_multiply_adds_per_s"]
+    )
     assert res["attitude_batch"]["solves_per_s"] > 0
     assert [(r["agents"], r["horizon"]) for r in res["scaling"]] == [(5, 1), (7, 1), (5, 2), (7, 2)]
     for r in res["scaling"]:
-        assert r["median_s"] > 0 and r["peak_memory_mb"] > 0
-    assert res["scaling_fit"]["points"] == 4
+        assert r["median_s"] > 0 and r["peak_memory_mb"] > 0 and r["factor_multiply_adds"] > 0
+    assert res["scaling_fit"]["points"] == 4 and res["scaling_work_fit"]["points"] == 4
+    assert "fitted exponent of the KKT factorisation's work" in out
     assert len(res["machine_before"]["loadavg"]) == 3
 
 

@@ -424,3 +424,62 @@ def test_large_programs_use_faer_and_it_gives_the_same_solution():
         assert abs(iq["objective"] - i_f["objective"]) <= 1e-6 * abs(iq["objective"])
         assert max(np.abs(vq - vf).max(), np.abs(wq - wf).max()) < 1e-3
         st = State(k + 1, *plant_step(st.positions, st.rotations, vq, wq, sc.step))
+
+
+# ------------------------------------------------------------------ KKT factorisation cost
+def test_factor_statistics_counts_fill_and_work_of_known_patterns():
+    """Oracles with known fill: a tridiagonal matrix factorises without fill (``c_j = 1``), a
+    dense one fills completely (``c_j = n - 1 - j``); the work is George and Liu's
+    ``1/2 sum c_j (c_j + 3)``, ``n^3/6 + O(n^2)`` for the dense matrix."""
+    from trajopt import bench
+
+    n = 40
+    T = sp.diags([-np.ones(n - 1), 4.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
+    st = bench.factor_statistics(T, repeats=1)
+    assert st["dim"] == n and st["nnz_L"] == n - 1 and st["multiply_adds"] == 2.0 * (n - 1)
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(n, n))
+    st = bench.factor_statistics(sp.csc_matrix(M @ M.T + n * np.eye(n)), repeats=1)
+    c = np.arange(n, dtype=float)
+    assert st["nnz_L"] == n * (n - 1) // 2 and st["largest_column_of_L"] == n - 1
+    assert st["multiply_adds"] == 0.5 * np.sum(c * (c + 3.0))
+    assert st["multiply_adds"] == pytest.approx(n**3 / 6, rel=0.1)
+    assert st["refactor_s"] > 0
+
+
+def test_kkt_matrix_has_clarabels_pattern_and_is_quasi_definite():
+    """The KKT pattern used by the benchmark's lower bound: P (symmetrised, with its diagonal)
+    and A of the program where they are, a dense 10 x 10 block per PSD cone and a diagonal for
+    the other rows; quasi-definite, so an LDL^T factorisation exists in every ordering (checked:
+    exactly nx positive and m negative pivots, and the factors reproduce the matrix)."""
+    import qdldl
+
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=3)
+    c.reset(sc)
+    c.step(State(0, sc.positions, sc.rotations))
+    prog = c._program
+    K = prog.kkt_matrix().toarray()
+    nx, m = prog.P_matrix().shape[0], prog.A_matrix().shape[0]
+    assert K.shape == (nx + m, nx + m)
+    np.testing.assert_array_equal(K, K.T)
+    Pu = prog._P.matrix(np.ones(prog._P.nnz)).toarray() != 0
+    top = (Pu | Pu.T) | np.eye(nx, dtype=bool)
+    np.testing.assert_array_equal(K[:nx, :nx] != 0, top)
+    np.testing.assert_array_equal(
+        K[nx:, :nx] != 0, prog._A.matrix(np.ones(prog._A.nnz)).toarray() != 0
+    )
+    n_psd = sum(type(k).__name__ == "PSDTriangleConeT" for k in prog.cones)
+    assert n_psd == 3 * sc.n
+    first = m - 10 * n_psd
+    low = np.zeros((m, m), dtype=bool)
+    low[np.arange(first), np.arange(first)] = True
+    for b in range(n_psd):
+        low[first + 10 * b : first + 10 * b + 10, first + 10 * b : first + 10 * b + 10] = True
+    np.testing.assert_array_equal(K[nx:, nx:] != 0, low)
+    assert np.linalg.eigvalsh(K[:nx, :nx]).min() > 0 > np.linalg.eigvalsh(K[nx:, nx:]).max()
+    F = qdldl.Solver(sp.triu(sp.csc_matrix(K), format="csc"))
+    L, D, perm = F.factors()
+    L = L.toarray() + np.eye(nx + m)
+    assert (D > 0).sum() == nx and (D < 0).sum() == m
+    np.testing.assert_allclose(L @ np.diag(D) @ L.T, K[np.ix_(perm, perm)], atol=1e-9)

@@ -14,11 +14,16 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
 * ``attitude_batch``: :func:`trajopt.attitude.maximize_alignment` (``method="eig"``) on a batch of
   random cost matrices, agent-solves per second, for ``method="eig"`` (numpy's batched ``eigh``)
   and ``method="closed_form"`` (:func:`trajopt.attitude.eigh_4x4_top`).
+* ``mpc_step["kkt"]`` (:func:`kkt_bound`): the fill and multiply-adds of one LDL^T
+  factorisation of the step's KKT pattern under QDLDL's AMD ordering, and that work at this
+  machine's dense Cholesky rate times the step's factorisations: a lower bound on the step time of
+  any interior-point method on that system.
 * ``scaling``: N in {7, 30, 100, 300, 1000} agents on random rigid sparse graphs
   (:func:`trajopt.scenario.sparse_rigid`, about 6 measured bearings per agent), H in {5, 10, 20}:
   median wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory
   during the case (Linux: ``VmHWM`` reset through ``/proc/self/clear_refs``), and the least-squares
-  exponent of time against N H on log axes. Cases are run by increasing N H; a case whose time,
+  exponent of time against N H on log axes, and the same for the factorisation work of each
+  case's KKT pattern (``scaling_work_fit``). Cases are run by increasing N H; a case whose time,
   predicted from the fit so far, exceeds the budget is recorded as skipped with its prediction,
   never silently dropped.
 
@@ -138,6 +143,80 @@ def _timed_steps(controller, scenario, states: list, before: Callable | None = N
     return {"times": times, "infos": infos, "first_step_s": first}
 
 
+# ------------------------------------------------------------------------------ KKT cost
+def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
+    """Fill and work of the LDL^T factorisation of a quasi-definite sparse ``K`` (QDLDL, AMD).
+
+    The ordering and the algorithm are those of Clarabel's default linear solver (QDLDL with an
+    approximate-minimum-degree ordering; the ``qdldl`` package is the same code's C version).
+    ``multiply_adds`` is ``1/2 sum_j c_j (c_j + 3)`` with ``c_j`` the number of entries of
+    column ``j`` of ``L`` below the diagonal (George and Liu, "Computer Solution of Large Sparse
+    Positive Definite Systems", 1981, Thm. 2.2.2: the multiplicative operations of a sparse
+    Cholesky factorisation), ``n^3/6 + O(n^2)`` for a dense matrix. ``refactor_s`` is the best of
+    ``repeats`` numerical refactorisations on the fixed pattern (what an interior-point iteration
+    pays).
+    """
+    import qdldl
+    import scipy.sparse as sp
+
+    upper = sp.triu(K, format="csc")
+    solver = qdldl.Solver(upper)
+    times = []
+    for _ in range(max(1, int(repeats))):
+        t = time.perf_counter()
+        solver.update(upper)
+        times.append(time.perf_counter() - t)
+    L, _, _ = solver.factors()
+    counts = np.diff(sp.csc_matrix(L).indptr).astype(float)
+    madds = float(0.5 * np.sum(counts * (counts + 3.0)))
+    best = min(times)
+    return {
+        "dim": int(K.shape[0]),
+        "nnz_kkt_upper": int(upper.nnz),
+        "nnz_L": int(counts.sum()),
+        "largest_column_of_L": int(counts.max()) if len(counts) else 0,
+        "multiply_adds": madds,
+        "refactor_s": best,
+        "refactor_multiply_adds_per_s": madds / best if best > 0 else None,
+    }
+
+
+def dense_factor_rate(n: int = 1000, repeats: int = 3, seed: int = 0) -> float:
+    """Multiply-adds per second of LAPACK's dense Cholesky (numpy) of order ``n`` on this
+    machine: ``n^3 / 6`` over the best time of ``repeats``. With BLAS on one thread this is close
+    to one core's peak, an upper bound on what any factorisation code reaches on small fronts."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n))
+    M = M @ M.T + n * np.eye(n)
+    best = math.inf
+    for _ in range(max(1, int(repeats))):
+        t = time.perf_counter()
+        np.linalg.cholesky(M)
+        best = min(best, time.perf_counter() - t)
+    return n**3 / 6.0 / best
+
+
+def kkt_bound(program: Any, iterations: float, dense_n: int = 1000) -> dict[str, Any]:
+    """How fast an interior-point step on this KKT pattern could be, from its factorisation work.
+
+    ``program`` is a :class:`~trajopt.controllers.fast.FastProgram`; ``iterations`` the median
+    Clarabel iteration count of its steps. ``factor_bound_s`` is the factorisation's work at the
+    machine's dense Cholesky rate (:func:`dense_factor_rate`: sparse codes on fronts of a few
+    hundred columns run below it), and ``step_bound_s`` that times ``iterations + 1``
+    factorisations (Clarabel factorises once before its first iteration): a lower bound on the
+    step time of any interior-point method that factorises this KKT system under this ordering,
+    ignoring its triangular solves, cone scalings and data handling.
+    """
+    out = factor_statistics(program.kkt_matrix())
+    rate = dense_factor_rate(dense_n)
+    out["dense_multiply_adds_per_s"] = rate
+    out["factor_bound_s"] = out["multiply_adds"] / rate
+    out["iterations_median"] = float(iterations)
+    out["step_bound_s"] = (float(iterations) + 1.0) * out["factor_bound_s"]
+    out["step_factor_qdldl_s"] = (float(iterations) + 1.0) * out["refactor_s"]
+    return out
+
+
 # ------------------------------------------------------------------------------ mpc_step
 def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> dict[str, Any]:
     """Fast, cvxpy and IPOPT MPC steps on the same recorded states of ``paper_rigid(0)``."""
@@ -150,7 +229,7 @@ def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> d
     ref = ConvexMPC(horizon=horizon, backend="cvxpy")
     # lockstep: before the fast step at state k, give it the reference's plan of step k - 1, so
     # that both solve the same program (same nominal) at every state
-    fast_times, ref_times, rel, du, statuses = [], [], [], [], []
+    fast_times, ref_times, rel, du, statuses, iters = [], [], [], [], [], []
     for c in (fast, ref):
         c.reset(sc)
     t0 = time.perf_counter()
@@ -171,6 +250,8 @@ def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> d
         vc, wc, b = ref.step(st)
         ref_times.append(time.perf_counter() - t)
         statuses.append((a["status"], b["status"]))
+        if a.get("iterations", -1) >= 0 and a.get("attempts") == 1:
+            iters.append(a["iterations"])
         if "objective" in a and "objective" in b:
             rel.append(abs(a["objective"] - b["objective"]) / max(1e-300, abs(b["objective"])))
             du.append(float(max(np.abs(vf - vc).max(), np.abs(wf - wc).max())))
@@ -192,6 +273,7 @@ def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> d
         "fast_not_optimal": sum(s[0] != "optimal" for s in statuses),
         "cvxpy_not_optimal": sum(s[1] != "optimal" for s in statuses),
     }
+    out["kkt"] = kkt_bound(fast._program, _median(iters)) if iters else None
     if ipopt:
         try:
             from trajopt.controllers.ipopt import IpoptMPC
@@ -268,6 +350,8 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
     times = [float(i["wall_time"]) for i in tr.info]
     solver = [float(i["solver_time"]) for i in tr.info]
     peak = peak_memory_mb()
+    # after the peak is read: the factorisation's own copy of the KKT is not the solver's memory
+    work = factor_statistics(c._program.kkt_matrix(), repeats=1)
     return {
         "agents": n,
         "horizon": horizon,
@@ -285,12 +369,17 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
         "variables": int(c._program.nx),
         "constraints": int(c._program.nrows),
         "graph": graph,
+        "kkt_dim": work["dim"],
+        "nnz_L": work["nnz_L"],
+        "factor_multiply_adds": work["multiply_adds"],
     }
 
 
-def fit_exponent(rows: list[dict]) -> dict[str, float] | None:
-    """Least squares ``log t = a + b log(N H)`` over the measured rows; ``b`` is the exponent."""
-    pts = [(r["agents"] * r["horizon"], r["median_s"]) for r in rows if r.get("median_s")]
+def fit_exponent(rows: list[dict], key: str = "median_s") -> dict[str, float] | None:
+    """Least squares ``log y = a + b log(N H)`` over the measured rows, ``y = row[key]`` (the
+    step time by default; ``"factor_multiply_adds"``: the KKT factorisation's work); ``b`` is the
+    exponent."""
+    pts = [(r["agents"] * r["horizon"], r[key]) for r in rows if r.get(key)]
     if len(pts) < 2:
         return None
     x = np.log([p[0] for p in pts])
@@ -453,6 +542,7 @@ def run(
         )
     out["scaling"] = rows
     out["scaling_fit"] = fit
+    out["scaling_work_fit"] = fit_exponent(rows, key="factor_multiply_adds")
     n1000 = next((r for r in rows if r["agents"] == 1000 and r["horizon"] == 10), None)
     out["n1000_h10_s"] = None if n1000 is None else n1000.get("median_s")
     if n1000 is not None and n1000.get("skipped"):
@@ -475,6 +565,22 @@ def _not_optimal(m: dict[str, Any]) -> str:
     keys = (("fast", "fast_not_optimal"), ("cvxpy", "cvxpy_not_optimal"))
     keys += (("ipopt", "ipopt_not_optimal"),)
     return ", ".join(f"{name} {m[k]}" for name, k in keys if m.get(k) is not None)
+
+
+def _kkt_lines(k: dict[str, Any] | None, fast_s: float | None) -> list[str]:
+    """What the KKT factorisation alone costs (:func:`kkt_bound`), for the table and the page."""
+    if not k:
+        return []
+    return [
+        f"  KKT system: order {k['dim']}, nnz(L) {k['nnz_L']} (AMD), "
+        f"{k['multiply_adds']:.3g} multiply-adds per factorisation; QDLDL refactorisation "
+        f"{_s(k['refactor_s'])} ({k['refactor_multiply_adds_per_s']:.3g}/s)",
+        f"  at this machine's dense Cholesky rate ({k['dense_multiply_adds_per_s']:.3g}/s) a "
+        f"factorisation takes {_s(k['factor_bound_s'])}; {k['iterations_median'] + 1:g} of them "
+        f"(median iterations + 1) take {_s(k['step_bound_s'])}, a lower bound for any "
+        f"interior-point step on this system (QDLDL: {_s(k['step_factor_qdldl_s'])} of the "
+        f"{_s(fast_s)} step)",
+    ]
 
 
 def format_table(res: dict[str, Any]) -> str:
@@ -504,8 +610,9 @@ def format_table(res: dict[str, Any]) -> str:
             f"  objective rel. diff fast/cvxpy  max {_s(m['objective_rel_diff'], '')}, "
             f"first inputs max diff {_s(m['first_input_diff_max'], '')}",
             f"  steps not 'optimal' (timed all the same): {_not_optimal(m)}",
-            "",
         ]
+        lines += _kkt_lines(m.get("kkt"), m["fast_median_s"])
+        lines.append("")
     lines += [
         f"Attitude relaxation batch ({a['batch']} agents): maximize_alignment "
         f"{a['solves_per_s']:.3g} solves/s with method={a['method']!r} (target >= "
@@ -515,13 +622,15 @@ def format_table(res: dict[str, Any]) -> str:
         f"{a['closed_form_max_rotation_error_unique']:.1e}",
         "",
         "Scaling (fast ConvexMPC, sparse random rigid graphs, ~6 bearings per agent)",
-        f"  {'N':>5} {'H':>3} {'N*H':>6} {'median/step':>12} {'peak MB':>8}  note",
+        f"  {'N':>5} {'H':>3} {'N*H':>6} {'median/step':>12} {'peak MB':>8} "
+        f"{'factor work':>11}  note",
     ]
     for r in res["scaling"]:
         note = r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"])))
         lines.append(
             f"  {r['agents']:>5} {r['horizon']:>3} {r['agents'] * r['horizon']:>6} "
-            f"{_s(r['median_s']):>12} {_s(r.get('peak_memory_mb'), ''):>8}  {note}"
+            f"{_s(r['median_s']):>12} {_s(r.get('peak_memory_mb'), ''):>8} "
+            f"{_s(r.get('factor_multiply_adds'), ''):>11}  {note}"
         )
     fit = res["scaling_fit"]
     lines.append(
@@ -529,6 +638,12 @@ def format_table(res: dict[str, Any]) -> str:
         + ("-" if fit is None else f"{fit['exponent']:.2f} over {fit['points']} cases")
         + f" (target <= {TARGETS['scaling_exponent']})"
     )
+    work = res.get("scaling_work_fit")
+    if work is not None:
+        lines.append(
+            "  fitted exponent of the KKT factorisation's work (multiply-adds, AMD) vs N*H: "
+            f"{work['exponent']:.2f} over {work['points']} cases"
+        )
     big = res.get("n1000_h10_s")
     pred = res.get("n1000_h10_predicted_s")
     lines.append(
@@ -640,6 +755,27 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
             )
         )
         summary["mpc_step"] = {k: m[k] for k in m if not k.endswith("times_s")}
+        k = m.get("kkt")
+        if k:
+            pdf.paragraph(
+                "What the factorisations alone cost (trajopt.bench.kkt_bound): the KKT system of "
+                f"this step has order {k['dim']}; under QDLDL's AMD ordering its factor has "
+                f"{k['nnz_L']} entries below the diagonal (largest column "
+                f"{k['largest_column_of_L']}) and takes {k['multiply_adds']:.3g} multiply-adds, "
+                "which QDLDL does in "
+                f"{_s(k['refactor_s'])} ({k['refactor_multiply_adds_per_s']:.3g} per second). At "
+                "this machine's dense Cholesky rate on one core "
+                f"({k['dense_multiply_adds_per_s']:.3g} per second, an upper bound for sparse "
+                f"codes on fronts this small) one factorisation would take "
+                f"{_s(k['factor_bound_s'])}, and the {k['iterations_median'] + 1:g} of a step "
+                f"(median iterations + 1) {_s(k['step_bound_s'])}: a lower bound on the step "
+                "time of any interior-point method that factorises this system, before its "
+                "triangular solves, cone scalings and data handling. The "
+                f"{_s(TARGETS['fast_median_s'])} target leaves no more than the difference for "
+                "all of those; in the measured "
+                f"step, QDLDL's factorisations take {_s(k['step_factor_qdldl_s'])} of "
+                f"{_s(m['fast_median_s'])}."
+            )
     a = res["attitude_batch"]
     pdf.paragraph(
         f"Batched attitude relaxation (Lemma 1, {a['batch']} cost matrices): "
@@ -654,11 +790,20 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     summary["attitude_batch"] = a
     rows_s = res["scaling"]
     fit = res.get("scaling_fit")
+    work = res.get("scaling_work_fit")
     pdf.table(
         Table(
             "Scaling of the fast MPC step (random rigid sparse graphs, about 6 measured "
             "bearings per agent)",
-            ["agents N", "horizon H", "N H", "median s per step", "peak memory MB", "note"],
+            [
+                "agents N",
+                "horizon H",
+                "N H",
+                "median s per step",
+                "peak memory MB",
+                "factorisation multiply-adds",
+                "note",
+            ],
             [
                 [
                     r["agents"],
@@ -666,6 +811,7 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
                     r["agents"] * r["horizon"],
                     r.get("median_s"),
                     r.get("peak_memory_mb"),
+                    r.get("factor_multiply_adds"),
                     r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"]))),
                 ]
                 for r in rows_s
@@ -676,7 +822,13 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
                 "against N H: "
                 + ("-" if fit is None else f"{fit['exponent']:.2f} ({fit['points']} cases)")
                 + f", target <= {TARGETS['scaling_exponent']}; target for N = 1000, H = 10: "
-                f"<= {TARGETS['n1000_h10_s']:g} s per step."
+                f"<= {TARGETS['n1000_h10_s']:g} s per step. Factorisation multiply-adds: the "
+                "work of one LDL^T factorisation of the case's KKT pattern under QDLDL's AMD "
+                "ordering (trajopt.bench.factor_statistics), one per interior-point iteration; "
+                "its fitted exponent against N H is "
+                + ("-" if work is None else f"{work['exponent']:.2f} ({work['points']} cases)")
+                + ": the least rate at which the step time of an interior-point method on "
+                "this system and ordering grows."
             ),
             csv="performance_scaling.csv",
         )
@@ -743,7 +895,10 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
         "each edge's two positions to the measuring agent's lifted attitude; the separation "
         "rows matter little: removing all of them changed the 7-agent step by 1.5%) and along "
         "the horizon; on a 3-D neighbourhood graph the separators grow like a power of N H, so "
-        "the time grows faster than linearly. From N H >= 600 (H >= 10) the supernodal faer "
+        "the work of one factorisation grows faster than linearly (its fitted exponent is in the "
+        "scaling table's caption; nested dissection on 3-D meshes needs work of order n^2 too), "
+        "and the step time follows it once the factorisation dominates the per-iteration "
+        "overhead. From N H >= 600 (H >= 10) the supernodal faer "
         "factorisation is used, 1.4-1.9x faster there than QDLDL. The cvxpy route spends most "
         "of its time in the same solver on a larger formulation, which bounds the speed-up; the "
         "rest is its per-step canonicalisation. A first-order solver (SCS, warm-started) was "
@@ -751,10 +906,21 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
         "trajopt/controllers/fast.py)."
     )
     summary["scaling"] = [
-        {k: r.get(k) for k in ("agents", "horizon", "median_s", "peak_memory_mb", "skipped")}
+        {
+            k: r.get(k)
+            for k in (
+                "agents",
+                "horizon",
+                "median_s",
+                "peak_memory_mb",
+                "factor_multiply_adds",
+                "skipped",
+            )
+        }
         for r in rows_s
     ]
     summary["scaling_fit"] = fit
+    summary["scaling_work_fit"] = work
     return summary
 
 

@@ -47,6 +47,15 @@ size: the bearing rows couple all agents within a stage, so each stage's Newton 
 the 12 n state coordinates (``X``, ``p``), about ``H (12 n)^3 = 6e6`` multiply-adds per
 factorisation (times a small constant), the same order as QDLDL's 2.7 ms for the whole sparse
 KKT matrix (measured with the ``qdldl`` package on the same pattern).
+
+The benchmark makes that bound exact for the system solved here (:func:`trajopt.bench.kkt_bound`
+on :meth:`FastProgram.kkt_matrix`): at 7 agents, H = 10 the KKT system has order 5540 and one
+factorisation under AMD takes 3.0e6 multiply-adds; at one core's dense Cholesky rate (about
+1.1e10 per second here) that is 0.27 ms, and a step's 16-18 factorisations take 4.6-5.3 ms before
+any triangular solve, cone scaling or data handling. QDLDL runs them at about 1.2e9 per second
+(2.5 ms each, half of the step). Over N H = 35 ... 1000 the factorisation work grows like
+(N H)^2.0, faster than the step time (N H)^1.6 so far, which is still partly per-iteration
+overhead.
 """
 
 from __future__ import annotations
@@ -591,6 +600,29 @@ class FastProgram:
 
     def A_matrix(self) -> sp.csc_matrix:
         return self._A.matrix(self.A_data)
+
+    def kkt_matrix(self) -> sp.csc_matrix:
+        """A quasi-definite matrix with the sparsity pattern of Clarabel's KKT system.
+
+        Clarabel factorises ``[[P + sigma I, A^T], [A, -H_s]]`` at every iteration, with
+        ``H_s`` block diagonal by cone: diagonal for the zero and nonnegative cones, a dense
+        10 x 10 block (the Nesterov-Todd scaling) for each ``PSDTriangleConeT(4)`` (Clarabel's
+        documentation, "KKT system"). The values returned here are not the solver's: ones on
+        the fixed patterns of ``P`` and ``A`` (so that no entry cancels, whatever this step's
+        numbers), a diagonally dominant ``P`` block and ``-(I + 0.1 J)`` per PSD block (``J`` all
+        ones), so that the matrix is quasi-definite; the pattern, hence the fill and the work of
+        a factorisation under a given ordering, is the solver's.
+        """
+        P = self._P.matrix(np.ones(self._P.nnz))
+        P = P + sp.triu(P, 1).T
+        P = P + sp.diags(np.asarray(abs(P).sum(axis=1)).ravel() + 1.0)
+        A = self._A.matrix(np.ones(self._A.nnz))
+        m = A.shape[0]
+        n_psd = sum(1 for c in self.cones if type(c).__name__ == "PSDTriangleConeT")
+        first = m - 10 * n_psd  # the PSD rows come last, 10 per cone
+        block = sp.csc_matrix(np.eye(10) + 0.1 * np.ones((10, 10)))
+        Hs = sp.block_diag([sp.eye(first)] + [block] * n_psd, format="csc")
+        return sp.bmat([[P, A.T], [A, -Hs]], format="csc")
 
     def fill(self, d: StepData) -> None:
         """Set ``P, q, A, b`` and the objective constant from one step's data (vectorised)."""
