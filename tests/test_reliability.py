@@ -281,11 +281,14 @@ def test_rotation_within_tolerance_is_accepted_and_the_bound_is_stated():
 
 
 def test_weight_check_is_scale_free():
-    """SPD-ness does not depend on the units: 1e-300 I and 1e300 I are fine, a symmetric
-    matrix with a relative asymmetry of 1e-13 is taken as symmetric."""
-    for W in (1e-300 * I3, 1e300 * I3, I3 + 1e-13 * np.triu(np.ones((3, 3)), 1)):
+    """SPD-ness does not depend on the units: 1e-300 I and MAX_WEIGHT I are fine, a symmetric
+    matrix with a relative asymmetry of 1e-13 is taken as symmetric; only the magnitude limit
+    (an energy that overflows, session 4) refuses 1e300 I, and it says so, not "not SPD"."""
+    for W in (1e-300 * I3, sc.MAX_WEIGHT * I3, I3 + 1e-13 * np.triu(np.ones((3, 3)), 1)):
         s = sc.Scenario(**small_kwargs(), W1=W)
         assert np.array_equal(s.W1, W)
+    with pytest.raises(sc.ScenarioError, match=r"^W1: weight matrix entries must be at most"):
+        sc.Scenario(**small_kwargs(), W1=1e300 * I3)
 
 
 @pytest.mark.parametrize("k", [1e-100, 1e-4, 1e4, 1e100])
