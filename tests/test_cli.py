@@ -543,7 +543,8 @@ def test_review_regressions_names_huge_toml_integers_and_long_digit_names(
         '[sweep]\nscenarios = ["random-rigid-' + "9" * 5000 + '"]\ncontrollers = ["gradient"]\n'
     )
     rc, _, err = call(capsys, "sweep", "--config", str(cfg))
-    assert rc == 2 and "unknown scenario" in err and len(err.splitlines()) == 1, err
+    assert rc == 2 and "N must be in 3..200" in err and len(err.splitlines()) == 1, err
+    assert len(err) < 400  # the 5000-digit name is cut in the message
     (tmp_path / "hugecfg.toml").write_text(
         '[sweep]\nscenarios = ["paper"]\ncontrollers = ["gradient"]\nsteps = ' + "9" * 5000
     )

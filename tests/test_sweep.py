@@ -129,7 +129,10 @@ def test_scenario_file_relative_to_config(tmp_path):
             "'save_trajectories'",
         ),
         ({"scenarios": ["paper"], "controllers": ["gradient"], "name": "a b"}, "'name'"),
-        ({"scenarios": ["random-rigid-2"], "controllers": ["gradient"]}, "unknown scenario"),
+        (  # the same parser and message as scenario.named (one parser since session 4)
+            {"scenarios": ["random-rigid-2"], "controllers": ["gradient"]},
+            "item 0: scenario 'random-rigid-2': N must be in 3..200",
+        ),
         ({"scenarios": ["nope"], "controllers": ["gradient"]}, "unknown scenario 'nope'"),
         ({"scenarios": ["missing.toml"], "controllers": ["gradient"]}, "no such scenario file"),
         ({"controllers": ["gradient"]}, "missing key 'scenarios'"),

@@ -681,25 +681,34 @@ BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}
 RANDOM_RIGID_MAX_AGENTS = 200
 
 
-def named(name: str, seed: int = 0) -> Scenario:
-    """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``)."""
+def check_name(name: str) -> int | None:
+    """Validate a built-in scenario name without building it: ``None`` for a fixed scenario
+    (``paper``, ``paper-rigid``), N for ``random-rigid-N``; :class:`ScenarioError` otherwise (the
+    one parser of these names: :func:`named` and the sweep configuration both use it)."""
     if name in BUILTINS:
-        return BUILTINS[name](seed)
+        return None
     if name.startswith("random-rigid-"):
         digits = name.removeprefix("random-rigid-")
         if not (digits.isascii() and digits.isdigit()):  # int() also reads other scripts' digits
-            raise ScenarioError(f"unknown scenario '{name}'")
+            raise ScenarioError(f"unknown scenario '{name[:40]}'")
         n = int(digits) if len(digits) <= 6 else RANDOM_RIGID_MAX_AGENTS + 1  # no 5000-digit int
         if not 3 <= n <= RANDOM_RIGID_MAX_AGENTS:
             # random_rigid's dense rigidity test grows like n^3 (10 minutes at n = 300)
             raise ScenarioError(
-                f"scenario '{name}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger teams "
-                "use trajopt.scenario.sparse_rigid)"
+                f"scenario '{name[:40]}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger "
+                "teams use trajopt.scenario.sparse_rigid)"
             )
-        return random_rigid(n, seed)
+        return n
     raise ScenarioError(
-        f"unknown scenario '{name}' (choose paper, paper-rigid, random-rigid-N or a .toml file)"
+        f"unknown scenario '{name[:40]}' (choose paper, paper-rigid, random-rigid-N or a .toml "
+        "file)"
     )
+
+
+def named(name: str, seed: int = 0) -> Scenario:
+    """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``)."""
+    n = check_name(name)
+    return BUILTINS[name](seed) if n is None else random_rigid(n, seed)
 
 
 def sparse_rigid(

@@ -137,7 +137,6 @@ def check_jobs(jobs: object) -> int:
     return jobs
 
 
-_RANDOM_RE = re.compile(r"^random-rigid-([0-9]{1,6})$")  # ASCII digits only (int() takes others)
 _CONFIG_KEYS = {
     "name",
     "scenarios",
@@ -331,15 +330,10 @@ def config_from_dict(
             resolved.append(str(path))
             hashes.append(_scenario_file_hash(path, item))
             continue
-        m = _RANDOM_RE.match(v)
-        if v not in ("paper", "paper-rigid") and not (
-            m and 3 <= int(m.group(1)) <= scenario_mod.RANDOM_RIGID_MAX_AGENTS
-        ):
-            raise InputError(
-                f"{where}: key 'scenarios' item {k}: unknown scenario '{v}' (choose paper, "
-                f"paper-rigid, random-rigid-N with N in 3..{scenario_mod.RANDOM_RIGID_MAX_AGENTS}, "
-                "or a .toml file)"
-            )
+        try:
+            scenario_mod.check_name(v)
+        except InputError as exc:
+            raise InputError(f"{where}: key 'scenarios' item {k}: {exc}") from None
         resolved.append(v)
         hashes.append(None)
 
