@@ -375,17 +375,16 @@ def test_bench_prints_table_and_writes_json(tmp_path, capsys, monkeypatch):
                 "objective_rel_diff"):  # fmt: skip
         assert key in m, key
     assert m["agents"] == 7 and m["horizon"] == 2 and m["objective_rel_diff"] < 1e-6
-    k = m["kkt"]  # the factorisation-work lower bound of the fast step
-    assert "KKT system: order" in out and "a lower bound for any interior-point step" in out
+    k = m["kkt"]  # what the fast step's factorisations cost (counted, priced)
+    assert "KKT system: order" in out and "at one core's dgemm peak" in out
     assert k["nnz_L"] > 0 and k["multiply_adds"] > 0 and k["iterations_median"] >= 1
-    assert k["step_bound_s"] == pytest.approx(
-        (k["iterations_median"] + 1) * k["multiply_adds"] / k["dense_multiply_adds_per_s"]
-    )
+    assert k["step_factor_at_peak_s"] < k["step_factor_qdldl_s"]  # no code beats the peak
     assert res["attitude_batch"]["solves_per_s"] > 0
     assert [(r["agents"], r["horizon"]) for r in res["scaling"]] == [(5, 1), (7, 1), (5, 2), (7, 2)]
     for r in res["scaling"]:
         assert r["median_s"] > 0 and r["peak_memory_mb"] > 0 and r["factor_multiply_adds"] > 0
     assert res["scaling_fit"]["points"] == 4 and res["scaling_work_fit"]["points"] == 4
+    assert res["scaling_work_fit_nh"]["points"] == 4 and "separately: N^" in out
     assert "fitted exponent of the KKT factorisation's work" in out
     assert len(res["machine_before"]["loadavg"]) == 3
 
@@ -544,7 +543,7 @@ def test_review_regressions_names_huge_toml_integers_and_long_digit_names(
     )
     rc, _, err = call(capsys, "sweep", "--config", str(cfg))
     assert rc == 2 and "N must be in 3..200" in err and len(err.splitlines()) == 1, err
-    assert len(err) < 400  # the 5000-digit name is cut in the message
+    assert len(err) < 400 and "random-rigid-9999" in err and "999...'" in err  # cut, visibly
     (tmp_path / "hugecfg.toml").write_text(
         '[sweep]\nscenarios = ["paper"]\ncontrollers = ["gradient"]\nsteps = ' + "9" * 5000
     )

@@ -396,6 +396,22 @@ def test_scaling_fit_and_budget_skip(monkeypatch):
                                                                for r in rows)  # fmt: skip
 
 
+def test_separate_n_and_h_exponents_are_recovered():
+    from trajopt import bench
+
+    rows = [
+        {"agents": n, "horizon": h, "w": 2.0 * n**1.5 * h**2.5}
+        for n in (7, 30, 100)
+        for h in (5, 10)
+    ]
+    fit = bench.fit_exponents_nh(rows, key="w")
+    assert fit["agents_exponent"] == pytest.approx(1.5, abs=1e-9)
+    assert fit["horizon_exponent"] == pytest.approx(2.5, abs=1e-9)
+    assert fit["points"] == 6 and fit["rms_log_residual"] < 1e-9
+    assert bench.fit_exponents_nh([r for r in rows if r["horizon"] == 5], key="w") is None
+    assert bench.fit_exponents_nh(rows[:3], key="w") is None
+
+
 def test_large_programs_use_faer_and_it_gives_the_same_solution():
     """The KKT solver is chosen by size (faer on one thread from N H = 600 with H >= 10, measured
     1.4-1.9x faster there, slower below); both factorisations solve the same program: on the same
@@ -427,28 +443,64 @@ def test_large_programs_use_faer_and_it_gives_the_same_solution():
 
 
 # ------------------------------------------------------------------ KKT factorisation cost
+def _ldl_operation_count(K: np.ndarray, perm: np.ndarray) -> tuple[int, list[int]]:
+    """Independent oracle: a plain right-looking LDL^T elimination of ``K[perm][:, perm]`` on
+    its sparsity structure (exact zeros never occur with random values), counting every
+    multiplication and division; returns the count and the column counts of L."""
+    A = K[np.ix_(perm, perm)].astype(float).copy()
+    n = len(A)
+    ops, counts = 0, []
+    for j in range(n):
+        rows = [i for i in range(j + 1, n) if A[i, j] != 0.0]
+        counts.append(len(rows))
+        d = A[j, j]
+        col = {i: A[i, j] / d for i in rows}  # l_ij: one division each
+        ops += len(rows)
+        for a_ in range(len(rows)):  # the symmetric update of the lower triangle
+            for b_ in range(a_ + 1):
+                r, c = rows[a_], rows[b_]
+                A[r, c] -= col[r] * A[c, j]  # one multiplication each
+                A[c, r] = A[r, c]
+                ops += 1
+    return ops, counts
+
+
 def test_factor_statistics_counts_fill_and_work_of_known_patterns():
-    """Oracles with known fill: a tridiagonal matrix factorises without fill (``c_j = 1``), a
-    dense one fills completely (``c_j = n - 1 - j``); the work is George and Liu's
-    ``1/2 sum c_j (c_j + 3)``, ``n^3/6 + O(n^2)`` for the dense matrix."""
+    """Oracles: a tridiagonal matrix factorises without fill (``c_j = 1``), a dense one fills
+    completely (``c_j = n - 1 - j``), and on random sparse quasi-definite matrices the column
+    counts and the multiply-adds equal those of an independent elimination (above) in qdldl's
+    own ordering."""
+    import qdldl
+
     from trajopt import bench
 
     n = 40
     T = sp.diags([-np.ones(n - 1), 4.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
     st = bench.factor_statistics(T, repeats=1)
     assert st["dim"] == n and st["nnz_L"] == n - 1 and st["multiply_adds"] == 2.0 * (n - 1)
+    assert st["refactor_s"] > 0
     rng = np.random.default_rng(0)
     M = rng.normal(size=(n, n))
-    st = bench.factor_statistics(sp.csc_matrix(M @ M.T + n * np.eye(n)), repeats=1)
-    c = np.arange(n, dtype=float)
+    st = bench.factor_statistics(sp.csc_matrix(M @ M.T + n * np.eye(n)), repeats=0)
     assert st["nnz_L"] == n * (n - 1) // 2 and st["largest_column_of_L"] == n - 1
-    assert st["multiply_adds"] == 0.5 * np.sum(c * (c + 3.0))
-    assert st["multiply_adds"] == pytest.approx(n**3 / 6, rel=0.1)
-    assert st["refactor_s"] > 0
+    assert st["refactor_s"] is None
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        m = 30
+        S = sp.random(m, m, density=0.08, random_state=seed, format="csr")
+        S = S + S.T
+        K = S + sp.diags(np.abs(S).sum(axis=1).A.ravel() + 1.0)
+        K = K.tolil()
+        K[m // 2 :, m // 2 :] = -K[m // 2 :, m // 2 :]  # quasi-definite, like a KKT matrix
+        K = sp.csc_matrix(K)
+        st = bench.factor_statistics(K, repeats=0)
+        perm = qdldl.Solver(sp.triu(K, format="csc")).factors()[2]
+        ops, counts = _ldl_operation_count(K.toarray(), perm)
+        assert st["nnz_L"] == sum(counts) and st["multiply_adds"] == ops, seed
 
 
 def test_kkt_matrix_has_clarabels_pattern_and_is_quasi_definite():
-    """The KKT pattern used by the benchmark's lower bound: P (symmetrised, with its diagonal)
+    """The KKT pattern the benchmark counts: P (symmetrised, with its diagonal)
     and A of the program where they are, a dense 10 x 10 block per PSD cone and a diagonal for
     the other rows; quasi-definite, so an LDL^T factorisation exists in every ordering (checked:
     exactly nx positive and m negative pivots, and the factors reproduce the matrix)."""
@@ -472,6 +524,12 @@ def test_kkt_matrix_has_clarabels_pattern_and_is_quasi_definite():
     n_psd = sum(type(k).__name__ == "PSDTriangleConeT" for k in prog.cones)
     assert n_psd == 3 * sc.n
     first = m - 10 * n_psd
+    assert first == sum(k.dim for k in prog.cones if type(k).__name__ != "PSDTriangleConeT")
+    # Clarabel's own count of its KKT matrix (kkt_assembly: triu(P), missing diagonal, A,
+    # one diagonal entry per zero / nonnegative row, a 10 x 10 triangle per PSD cone)
+    P = prog._P.matrix(np.ones(prog._P.nnz))
+    nnz_kkt = P.nnz + nx - np.count_nonzero(P.diagonal()) + prog._A.nnz + first + 55 * n_psd
+    assert sp.triu(sp.csc_matrix(K)).nnz == nnz_kkt
     low = np.zeros((m, m), dtype=bool)
     low[np.arange(first), np.arange(first)] = True
     for b in range(n_psd):

@@ -592,12 +592,75 @@ def test_program_fault_in_the_machinery_does_not_suggest_resuming(tmp_path, monk
         run_sweep(small_config(), tmp_path, progress=False)
     msg = str(info.value)
     assert "TypeError: a bug" in msg and "4 of 4 runs finished" in msg
-    assert "program fault at test_sweep.py:" in msg and "stop the same way" in msg
+    # the innermost frame inside trajopt: where the sweep called the failing code
+    assert "program fault at sweep.py:" in msg and "stop the same way" in msg
     assert "run the same command again" not in msg
     monkeypatch.setattr(sweep, "write_results_csv", lambda *a, **k: (_ for _ in ()).throw(
         MemoryError()))  # fmt: skip
     with pytest.raises(SweepError, match="run the same command again to resume"):
         run_sweep(small_config(), tmp_path, progress=False)
+
+
+def _raised(exc: BaseException, cause: BaseException | None = None) -> BaseException:
+    try:
+        try:
+            if cause is not None:
+                raise cause
+        except BaseException as inner:
+            raise exc from inner
+        raise exc
+    except BaseException as caught:
+        return caught
+
+
+def _fault_cases():
+    from distributed.client import FutureCancelledError
+    from distributed.comm.core import CommClosedError
+    from distributed.scheduler import KilledWorker
+    from joblib.externals.loky.process_executor import BrokenProcessPool, TerminatedWorkerError
+
+    died = "A process in the executor was terminated abruptly while the future was running"
+    unpickle = "A task has failed to un-serialize. Please ensure that the arguments are picklable"
+    return [
+        ("loky worker killed", TerminatedWorkerError("A worker process ... terminated"), "machine"),
+        ("loky pool broken by a death", BrokenProcessPool(died), "machine"),
+        ("loky task not unpicklable", BrokenProcessPool(unpickle), "program"),
+        ("dask connection lost", CommClosedError("in <TCP>: Stream is closed"), "machine"),
+        ("dask worker killed", KilledWorker("task", "tcp://w", 3), "machine"),
+        ("dask future cancelled", FutureCancelledError("k", "lost"), "machine"),
+        ("disk full", OSError(28, "No space left on device"), "machine"),
+        (
+            "OSError wrapped by a library",
+            _raised(RuntimeError("write failed"), OSError()),
+            "machine",
+        ),
+        ("module missing on a worker", ModuleNotFoundError("No module named 'trajopt'"), "import"),
+        ("a bug", TypeError("unsupported operand"), "program"),
+        ("a bug raised while handling a bug", _raised(KeyError("x"), ValueError()), "program"),
+    ]
+
+
+@pytest.mark.parametrize("case", range(11))
+def test_fault_kind_of_real_exception_classes(case):
+    """Regression (review): loky's BrokenProcessPool also means "a task could not be
+    unpickled", a program fault, and then the resume hint and a "worker terminated" message
+    were both wrong; causes are followed (a library wrapping an OSError)."""
+    cases = _fault_cases()
+    assert len(cases) == 11
+    name, exc, kind = cases[case]
+    assert sweep._fault_kind(exc) == kind, name
+
+
+def test_fault_place_prefers_trajopt_frames_and_reads_remote_tracebacks():
+    import trajopt.sweep as mod
+
+    remote = RuntimeError(
+        f'Traceback:\n  File "{mod.__file__}", line 123, in _run\n'
+        '  File "/usr/lib/python3/json/encoder.py", line 200, in encode\nTypeError: x'
+    )
+    exc = _raised(TypeError("x"), remote)  # joblib re-raises with the worker's text as cause
+    assert sweep._fault_place(exc) == "sweep.py:123"
+    assert sweep._fault_place(TypeError("never raised")) == ""
 
 
 def test_two_sweeps_never_share_an_output_directory(tmp_path):

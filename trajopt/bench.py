@@ -14,10 +14,10 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
 * ``attitude_batch``: :func:`trajopt.attitude.maximize_alignment` (``method="eig"``) on a batch of
   random cost matrices, agent-solves per second, for ``method="eig"`` (numpy's batched ``eigh``)
   and ``method="closed_form"`` (:func:`trajopt.attitude.eigh_4x4_top`).
-* ``mpc_step["kkt"]`` (:func:`kkt_bound`): the fill and multiply-adds of one LDL^T
-  factorisation of the step's KKT pattern under QDLDL's AMD ordering, and that work at this
-  machine's dense Cholesky rate times the step's factorisations: a lower bound on the step time of
-  any interior-point method on that system.
+* ``mpc_step["kkt"]`` (:func:`kkt_work`): the fill and multiply-adds of one LDL^T factorisation
+  of the step's KKT pattern under QDLDL's AMD ordering, and the step's factorisations priced at
+  the ``qdldl`` package's measured rate and, optimistically, at one core's ``dgemm`` rate: a
+  reference point for what a faster solver of the same system could gain, not a bound.
 * ``scaling``: N in {7, 30, 100, 300, 1000} agents on random rigid sparse graphs
   (:func:`trajopt.scenario.sparse_rigid`, about 6 measured bearings per agent), H in {5, 10, 20}:
   median wall time of a fast ConvexMPC step over a few closed-loop steps, peak resident memory
@@ -147,14 +147,17 @@ def _timed_steps(controller, scenario, states: list, before: Callable | None = N
 def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
     """Fill and work of the LDL^T factorisation of a quasi-definite sparse ``K`` (QDLDL, AMD).
 
-    The ordering and the algorithm are those of Clarabel's default linear solver (QDLDL with an
-    approximate-minimum-degree ordering; the ``qdldl`` package is the same code's C version).
-    ``multiply_adds`` is ``1/2 sum_j c_j (c_j + 3)`` with ``c_j`` the number of entries of
-    column ``j`` of ``L`` below the diagonal (George and Liu, "Computer Solution of Large Sparse
-    Positive Definite Systems", 1981, Thm. 2.2.2: the multiplicative operations of a sparse
-    Cholesky factorisation), ``n^3/6 + O(n^2)`` for a dense matrix. ``refactor_s`` is the best of
-    ``repeats`` numerical refactorisations on the fixed pattern (what an interior-point iteration
-    pays).
+    The ``qdldl`` package is the C library that Clarabel's default linear solver is ported from
+    (Clarabel's Rust port calls AMD with a dense-row scale of 1.5, the package with 1.0: the two
+    orderings differ only when some row has more than ``10 sqrt(order)`` entries, which no
+    pattern built here has). ``multiply_adds`` is ``1/2 sum_j c_j (c_j + 3)`` with ``c_j`` the
+    number of entries of column ``j`` of ``L`` below the diagonal: the multiplications and
+    divisions of the factorisation (George and Liu, "Computer Solution of Large Sparse Positive
+    Definite Systems", 1981; ``n^3/6 + O(n^2)`` for a dense matrix). The count holds for this
+    ordering only: AMD is a heuristic, and relabelling the same matrix changes its result by
+    up to about 15% on the MPC's KKT systems. ``refactor_s`` is the best of ``repeats``
+    numerical refactorisations on the fixed pattern (what an interior-point iteration pays);
+    ``repeats=0`` skips the timing (``refactor_s`` None).
     """
     import qdldl
     import scipy.sparse as sp
@@ -162,14 +165,15 @@ def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
     upper = sp.triu(K, format="csc")
     solver = qdldl.Solver(upper)
     times = []
-    for _ in range(max(1, int(repeats))):
+    for _ in range(max(0, int(repeats))):
         t = time.perf_counter()
         solver.update(upper)
         times.append(time.perf_counter() - t)
     L, _, _ = solver.factors()
     counts = np.diff(sp.csc_matrix(L).indptr).astype(float)
+    del solver, L
     madds = float(0.5 * np.sum(counts * (counts + 3.0)))
-    best = min(times)
+    best = min(times) if times else None
     return {
         "dim": int(K.shape[0]),
         "nnz_kkt_upper": int(upper.nnz),
@@ -177,43 +181,47 @@ def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
         "largest_column_of_L": int(counts.max()) if len(counts) else 0,
         "multiply_adds": madds,
         "refactor_s": best,
-        "refactor_multiply_adds_per_s": madds / best if best > 0 else None,
+        "refactor_multiply_adds_per_s": madds / best if best else None,
     }
 
 
-def dense_factor_rate(n: int = 1000, repeats: int = 3, seed: int = 0) -> float:
-    """Multiply-adds per second of LAPACK's dense Cholesky (numpy) of order ``n`` on this
-    machine: ``n^3 / 6`` over the best time of ``repeats``. With BLAS on one thread this is close
-    to one core's peak, an upper bound on what any factorisation code reaches on small fronts."""
+def peak_rate(n: int = 1000, repeats: int = 3, seed: int = 0) -> float:
+    """Multiply-adds per second of a dense ``n x n`` matrix product (BLAS ``dgemm`` through
+    numpy) on this machine: ``n^3`` over the best time of ``repeats``. With BLAS on one thread,
+    one core's practical peak; sparse factorisations run below it on fronts of a few hundred
+    columns (measured here: LAPACK's dense Cholesky reaches a quarter to a half of it)."""
     rng = np.random.default_rng(seed)
     M = rng.standard_normal((n, n))
-    M = M @ M.T + n * np.eye(n)
+    N = rng.standard_normal((n, n))
     best = math.inf
     for _ in range(max(1, int(repeats))):
         t = time.perf_counter()
-        np.linalg.cholesky(M)
+        M @ N
         best = min(best, time.perf_counter() - t)
-    return n**3 / 6.0 / best
+    return n**3 / best
 
 
-def kkt_bound(program: Any, iterations: float, dense_n: int = 1000) -> dict[str, Any]:
-    """How fast an interior-point step on this KKT pattern could be, from its factorisation work.
+def kkt_work(program: Any, iterations: float, peak_n: int = 1000) -> dict[str, Any]:
+    """What the factorisations of one MPC step cost, counted and priced (not a bound).
 
-    ``program`` is a :class:`~trajopt.controllers.fast.FastProgram`; ``iterations`` the median
-    Clarabel iteration count of its steps. ``factor_bound_s`` is the factorisation's work at the
-    machine's dense Cholesky rate (:func:`dense_factor_rate`: sparse codes on fronts of a few
-    hundred columns run below it), and ``step_bound_s`` that times ``iterations + 1``
-    factorisations (Clarabel factorises once before its first iteration): a lower bound on the
-    step time of any interior-point method that factorises this KKT system under this ordering,
-    ignoring its triangular solves, cone scalings and data handling.
+    ``program`` is a :class:`~trajopt.controllers.fast.FastProgram`, ``iterations`` the median
+    Clarabel iteration count of its steps; Clarabel factorises its KKT system once before the
+    first iteration and once per iteration, so a step does ``iterations + 1`` factorisations.
+    Returned (besides :func:`factor_statistics`): ``step_factor_qdldl_s``, those factorisations
+    at the ``qdldl`` package's measured refactorisation time (an estimate of Clarabel's share: its
+    Rust QDLDL is not timed separately), and ``step_factor_at_peak_s``, the same work at one
+    core's ``dgemm`` rate (:func:`peak_rate`): an optimistic price, which an ideal supernodal
+    code on this pattern and ordering could approach but not pass on one core. Another
+    ordering, formulation, iteration count or more cores change both.
     """
     out = factor_statistics(program.kkt_matrix())
-    rate = dense_factor_rate(dense_n)
-    out["dense_multiply_adds_per_s"] = rate
-    out["factor_bound_s"] = out["multiply_adds"] / rate
+    rate = peak_rate(peak_n)
+    its = float(iterations) + 1.0
+    out["peak_multiply_adds_per_s"] = rate
+    out["factor_at_peak_s"] = out["multiply_adds"] / rate
     out["iterations_median"] = float(iterations)
-    out["step_bound_s"] = (float(iterations) + 1.0) * out["factor_bound_s"]
-    out["step_factor_qdldl_s"] = (float(iterations) + 1.0) * out["refactor_s"]
+    out["step_factor_at_peak_s"] = its * out["factor_at_peak_s"]
+    out["step_factor_qdldl_s"] = its * out["refactor_s"]
     return out
 
 
@@ -273,7 +281,7 @@ def bench_mpc_step(states: int = 20, horizon: int = 10, ipopt: bool = True) -> d
         "fast_not_optimal": sum(s[0] != "optimal" for s in statuses),
         "cvxpy_not_optimal": sum(s[1] != "optimal" for s in statuses),
     }
-    out["kkt"] = kkt_bound(fast._program, _median(iters)) if iters else None
+    out["kkt"] = kkt_work(fast._program, _median(iters)) if iters else None
     if ipopt:
         try:
             from trajopt.controllers.ipopt import IpoptMPC
@@ -350,8 +358,13 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
     times = [float(i["wall_time"]) for i in tr.info]
     solver = [float(i["solver_time"]) for i in tr.info]
     peak = peak_memory_mb()
-    # after the peak is read: the factorisation's own copy of the KKT is not the solver's memory
-    work = factor_statistics(c._program.kkt_matrix(), repeats=1)
+    variables, constraints = int(c._program.nx), int(c._program.nrows)
+    # after the peak is read, and with the controller (and Clarabel's factors) released: the
+    # count's own factorisation is neither the solver's memory nor timed
+    K = c._program.kkt_matrix()
+    del c
+    work = factor_statistics(K, repeats=0)
+    del K
     return {
         "agents": n,
         "horizon": horizon,
@@ -366,8 +379,8 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
         "statuses": [str(s) for s in tr.status],
         "build_s": build,
         "edges": int(sc.m),
-        "variables": int(c._program.nx),
-        "constraints": int(c._program.nrows),
+        "variables": variables,
+        "constraints": constraints,
         "graph": graph,
         "kkt_dim": work["dim"],
         "nnz_L": work["nnz_L"],
@@ -392,6 +405,38 @@ def fit_exponent(rows: list[dict], key: str = "median_s") -> dict[str, float] | 
         "rms_log_residual": float(np.sqrt(np.mean(resid**2))),
         "points": len(pts),
     }
+
+
+def fit_exponents_nh(rows: list[dict], key: str = "median_s") -> dict[str, float] | None:
+    """Least squares ``log y = a + b log N + c log H`` over the measured rows (``y = row[key]``):
+    the exponents of N and of H separately (one exponent of N H hides that the factorisation
+    work grows faster in H than in N). None unless there are four points and at least two
+    values of each."""
+    pts = [(r["agents"], r["horizon"], r[key]) for r in rows if r.get(key)]
+    if len(pts) < 4 or len({p[0] for p in pts}) < 2 or len({p[1] for p in pts}) < 2:
+        return None
+    X = np.column_stack(
+        [np.ones(len(pts)), np.log([p[0] for p in pts]), np.log([p[1] for p in pts])]
+    )
+    y = np.log([p[2] for p in pts])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    resid = y - X @ coef
+    return {
+        "agents_exponent": float(coef[1]),
+        "horizon_exponent": float(coef[2]),
+        "log_intercept": float(coef[0]),
+        "rms_log_residual": float(np.sqrt(np.mean(resid**2))),
+        "points": len(pts),
+    }
+
+
+def _nh_exponents_text(fit: dict[str, float] | None) -> str:
+    if fit is None:
+        return ""
+    return (
+        f" (separately: N^{fit['agents_exponent']:.2f} H^{fit['horizon_exponent']:.2f}, "
+        f"rms log residual {fit['rms_log_residual']:.2f})"
+    )
 
 
 def bench_scaling(
@@ -543,6 +588,8 @@ def run(
     out["scaling"] = rows
     out["scaling_fit"] = fit
     out["scaling_work_fit"] = fit_exponent(rows, key="factor_multiply_adds")
+    out["scaling_fit_nh"] = fit_exponents_nh(rows)
+    out["scaling_work_fit_nh"] = fit_exponents_nh(rows, key="factor_multiply_adds")
     n1000 = next((r for r in rows if r["agents"] == 1000 and r["horizon"] == 10), None)
     out["n1000_h10_s"] = None if n1000 is None else n1000.get("median_s")
     if n1000 is not None and n1000.get("skipped"):
@@ -568,18 +615,17 @@ def _not_optimal(m: dict[str, Any]) -> str:
 
 
 def _kkt_lines(k: dict[str, Any] | None, fast_s: float | None) -> list[str]:
-    """What the KKT factorisation alone costs (:func:`kkt_bound`), for the table and the page."""
+    """What the step's KKT factorisations cost (:func:`kkt_work`), for the table."""
     if not k:
         return []
+    its = k["iterations_median"] + 1
     return [
-        f"  KKT system: order {k['dim']}, nnz(L) {k['nnz_L']} (AMD), "
-        f"{k['multiply_adds']:.3g} multiply-adds per factorisation; QDLDL refactorisation "
-        f"{_s(k['refactor_s'])} ({k['refactor_multiply_adds_per_s']:.3g}/s)",
-        f"  at this machine's dense Cholesky rate ({k['dense_multiply_adds_per_s']:.3g}/s) a "
-        f"factorisation takes {_s(k['factor_bound_s'])}; {k['iterations_median'] + 1:g} of them "
-        f"(median iterations + 1) take {_s(k['step_bound_s'])}, a lower bound for any "
-        f"interior-point step on this system (QDLDL: {_s(k['step_factor_qdldl_s'])} of the "
-        f"{_s(fast_s)} step)",
+        f"  KKT system: order {k['dim']}; under QDLDL's AMD ordering nnz(L) {k['nnz_L']}, "
+        f"{k['multiply_adds']:.3g} multiply-adds per factorisation, {its:g} factorisations "
+        "per step (median iterations + 1)",
+        f"    at qdldl's measured rate ({k['refactor_multiply_adds_per_s']:.3g}/s): "
+        f"{_s(k['step_factor_qdldl_s'])} of the {_s(fast_s)} step; at one core's dgemm peak "
+        f"({k['peak_multiply_adds_per_s']:.3g}/s, optimistic): {_s(k['step_factor_at_peak_s'])}",
     ]
 
 
@@ -637,12 +683,14 @@ def format_table(res: dict[str, Any]) -> str:
         "  fitted exponent of time vs N*H: "
         + ("-" if fit is None else f"{fit['exponent']:.2f} over {fit['points']} cases")
         + f" (target <= {TARGETS['scaling_exponent']})"
+        + _nh_exponents_text(res.get("scaling_fit_nh"))
     )
     work = res.get("scaling_work_fit")
     if work is not None:
         lines.append(
             "  fitted exponent of the KKT factorisation's work (multiply-adds, AMD) vs N*H: "
             f"{work['exponent']:.2f} over {work['points']} cases"
+            + _nh_exponents_text(res.get("scaling_work_fit_nh"))
         )
     big = res.get("n1000_h10_s")
     pred = res.get("n1000_h10_predicted_s")
@@ -758,23 +806,23 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
         k = m.get("kkt")
         if k:
             pdf.paragraph(
-                "What the factorisations alone cost (trajopt.bench.kkt_bound): the KKT system of "
-                f"this step has order {k['dim']}; under QDLDL's AMD ordering its factor has "
-                f"{k['nnz_L']} entries below the diagonal (largest column "
-                f"{k['largest_column_of_L']}) and takes {k['multiply_adds']:.3g} multiply-adds, "
-                "which QDLDL does in "
-                f"{_s(k['refactor_s'])} ({k['refactor_multiply_adds_per_s']:.3g} per second). At "
-                "this machine's dense Cholesky rate on one core "
-                f"({k['dense_multiply_adds_per_s']:.3g} per second, an upper bound for sparse "
-                f"codes on fronts this small) one factorisation would take "
-                f"{_s(k['factor_bound_s'])}, and the {k['iterations_median'] + 1:g} of a step "
-                f"(median iterations + 1) {_s(k['step_bound_s'])}: a lower bound on the step "
-                "time of any interior-point method that factorises this system, before its "
-                "triangular solves, cone scalings and data handling. The "
-                f"{_s(TARGETS['fast_median_s'])} target leaves no more than the difference for "
-                "all of those; in the measured "
-                f"step, QDLDL's factorisations take {_s(k['step_factor_qdldl_s'])} of "
-                f"{_s(m['fast_median_s'])}."
+                "What the factorisations cost (trajopt.bench.kkt_work; counted, not a bound): "
+                f"the KKT system of this step has order {k['dim']}; under QDLDL's AMD ordering "
+                f"its factor has {k['nnz_L']} entries below the diagonal (largest column "
+                f"{k['largest_column_of_L']}) and one factorisation takes "
+                f"{k['multiply_adds']:.3g} multiply-adds. A step does "
+                f"{k['iterations_median'] + 1:g} of them (median iterations + 1): "
+                f"{_s(k['step_factor_qdldl_s'])} at the qdldl package's measured rate "
+                f"({k['refactor_multiply_adds_per_s']:.3g} per second; an estimate of Clarabel's "
+                f"share of the {_s(m['fast_median_s'])} step, which also holds its triangular "
+                "solves with iterative refinement and the cone scalings), and "
+                f"{_s(k['step_factor_at_peak_s'])} at one core's dense matrix-product rate "
+                f"({k['peak_multiply_adds_per_s']:.3g} per second), an optimistic price that a "
+                "supernodal code on fronts this small would not reach. So the "
+                f"{_s(TARGETS['fast_median_s'])} target is not excluded by the arithmetic of "
+                "this system; it would take a compiled interior-point method that factorises "
+                "near the dense rate and spends little else per iteration. Clarabel's "
+                "supernodal factorisation (faer) is slower than QDLDL at this size."
             )
     a = res["attitude_batch"]
     pdf.paragraph(
@@ -824,11 +872,13 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
                 + f", target <= {TARGETS['scaling_exponent']}; target for N = 1000, H = 10: "
                 f"<= {TARGETS['n1000_h10_s']:g} s per step. Factorisation multiply-adds: the "
                 "work of one LDL^T factorisation of the case's KKT pattern under QDLDL's AMD "
-                "ordering (trajopt.bench.factor_statistics), one per interior-point iteration; "
-                "its fitted exponent against N H is "
+                "ordering (trajopt.bench.factor_statistics), one per interior-point iteration "
+                "(cases on faer use the same ordering with a supernodal factor); "
+                "the work's fitted exponent against N H is "
                 + ("-" if work is None else f"{work['exponent']:.2f} ({work['points']} cases)")
-                + ": the least rate at which the step time of an interior-point method on "
-                "this system and ordering grows."
+                + _nh_exponents_text(res.get("scaling_work_fit_nh"))
+                + ". It is the exponent of the factorisation work alone: the step time tends "
+                "to it as the factorisation comes to dominate the per-iteration overhead."
             ),
             csv="performance_scaling.csv",
         )
@@ -921,6 +971,7 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     ]
     summary["scaling_fit"] = fit
     summary["scaling_work_fit"] = work
+    summary["scaling_work_fit_nh"] = res.get("scaling_work_fit_nh")
     return summary
 
 

@@ -101,9 +101,11 @@ def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
             )
 
 
-#: Largest entry of a weight matrix: beyond it the energy ``eps/2 v^T W v`` of eq. (17)
-#: overflows for ordinary inputs (``W = 1e308 I`` was accepted and gave an energy of inf) and the
-#: conic programs' data span more than a double can hold next to the bearing terms.
+#: Largest entry of a weight matrix, an overflow guard only: ``W = 1e308 I`` was accepted and
+#: the energy ``eps/2 v^T W v`` of eq. (17) became inf. The controllers degrade far below it:
+#: measured on a 3-agent scenario, ConvexMPC solves fine up to ``1e20 I`` and ends
+#: ``user_limit`` at ``1e40 I`` (recorded, never returned as optimal); BearingGradient is fine
+#: throughout.
 MAX_WEIGHT = 1e100
 
 
@@ -127,8 +129,8 @@ def check_spd(name: str, W: Array) -> None:
         )
     if scale > MAX_WEIGHT:
         raise ScenarioError(
-            f"{name}: weight matrix entries must be at most {MAX_WEIGHT:g} (got {scale:.3g}: "
-            "the energy would overflow; rescale the cost)"
+            f"{name}: weight matrix entries must be at most {MAX_WEIGHT:g} (got {scale:.3g}; "
+            "rescale the cost)"
         )
 
 
@@ -681,6 +683,11 @@ BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}
 RANDOM_RIGID_MAX_AGENTS = 200
 
 
+def _cut(text: str, limit: int = 40) -> str:
+    """``text`` for a message: at most ``limit`` characters, a cut marked by an ellipsis."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def check_name(name: str) -> int | None:
     """Validate a built-in scenario name without building it: ``None`` for a fixed scenario
     (``paper``, ``paper-rigid``), N for ``random-rigid-N``; :class:`ScenarioError` otherwise (the
@@ -690,17 +697,17 @@ def check_name(name: str) -> int | None:
     if name.startswith("random-rigid-"):
         digits = name.removeprefix("random-rigid-")
         if not (digits.isascii() and digits.isdigit()):  # int() also reads other scripts' digits
-            raise ScenarioError(f"unknown scenario '{name[:40]}'")
+            raise ScenarioError(f"unknown scenario '{_cut(name)}'")
         n = int(digits) if len(digits) <= 6 else RANDOM_RIGID_MAX_AGENTS + 1  # no 5000-digit int
         if not 3 <= n <= RANDOM_RIGID_MAX_AGENTS:
             # random_rigid's dense rigidity test grows like n^3 (10 minutes at n = 300)
             raise ScenarioError(
-                f"scenario '{name[:40]}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger "
+                f"scenario '{_cut(name)}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger "
                 "teams use trajopt.scenario.sparse_rigid)"
             )
         return n
     raise ScenarioError(
-        f"unknown scenario '{name[:40]}' (choose paper, paper-rigid, random-rigid-N or a .toml "
+        f"unknown scenario '{_cut(name)}' (choose paper, paper-rigid, random-rigid-N or a .toml "
         "file)"
     )
 

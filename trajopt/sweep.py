@@ -800,21 +800,62 @@ def _read_all(out: Path, items: Sequence[Any]) -> list[dict[str, Any]]:
 _ENVIRONMENTAL_NAMES = frozenset(
     {
         "TerminatedWorkerError",  # joblib/loky: a worker died (killed, out of memory)
-        "BrokenProcessPool",
         "CommClosedError",  # dask.distributed: a scheduler or worker connection was lost
+        "StreamClosedError",
         "KilledWorker",
-        "TimeoutError",
-        "CancelledError",
+        "TimeoutError",  # multiprocessing's own class is not the builtin
+        "CancelledError",  # dask's FutureCancelledError derives from it
     }
 )
 
 
-def _environmental(exc: BaseException) -> bool:
-    """Whether ``exc`` is a failure of the machine (disk, memory, processes, network) rather than
-    a program fault; only then can running the sweep again be expected to get further."""
-    if isinstance(exc, OSError | MemoryError | TimeoutError):
-        return True
-    return any(t.__name__ in _ENVIRONMENTAL_NAMES for t in type(exc).__mro__)
+def _chain(exc: BaseException) -> list[BaseException]:
+    """``exc`` and the exceptions it was raised from or during (``__cause__``, ``__context__``)."""
+    out: list[BaseException] = []
+    e: BaseException | None = exc
+    while e is not None and e not in out and len(out) < 20:
+        out.append(e)
+        e = e.__cause__ or e.__context__
+    return out
+
+
+def _fault_kind(exc: BaseException) -> str:
+    """``"machine"``: a failure of the machine (disk, memory, processes, network) after which
+    running the sweep again can get further; ``"import"``: a module is missing (on a worker, or
+    here); ``"program"``: a fault of this code, which a resume would repeat. The whole chain of
+    causes is looked at (a library may wrap an ``OSError``)."""
+    for e in _chain(exc):
+        names = {t.__name__ for t in type(e).__mro__}
+        if isinstance(e, OSError | MemoryError) or names & _ENVIRONMENTAL_NAMES:
+            return "machine"
+        # loky's BrokenProcessPool means a dead worker only when it says so; it is also raised
+        # when a task cannot be unpickled in the worker (a program fault or version skew)
+        if "BrokenProcessPool" in names and "terminated" in str(e):
+            return "machine"
+        if isinstance(e, ImportError):
+            return "import"
+    return "program"
+
+
+_TRAJOPT_DIR = str(Path(__file__).resolve().parent)
+_REMOTE_FRAME = re.compile(r'File "([^"]+)", line (\d+)')
+
+
+def _fault_place(exc: BaseException) -> str:
+    """``FILE:LINE`` of the innermost frame inside the trajopt package, over the chain of causes
+    and joblib's remote traceback text (a worker's fault is re-raised in the parent with the
+    worker's traceback as a string cause); the innermost frame of all when none is ours."""
+    ours: list[tuple[str, int]] = []
+    last: tuple[str, int] | None = None
+    for e in reversed(_chain(exc)):  # outermost cause first, so the raise site comes last
+        frames = [(f.filename, f.lineno or 0) for f in traceback.extract_tb(e.__traceback__)]
+        frames += [(f, int(n)) for f, n in _REMOTE_FRAME.findall(str(e))]
+        for f in frames:
+            last = f
+            if str(Path(f[0]).resolve()).startswith(_TRAJOPT_DIR):
+                ours.append(f)
+    place = ours[-1] if ours else last
+    return "" if place is None else f"{Path(place[0]).name}:{place[1]}"
 
 
 def _drive(
@@ -883,19 +924,28 @@ def _drive(
             if local:
                 remove_stale_temp_files(out)
             msg = " ".join(str(exc).split())
-            if type(exc).__name__ in ("TerminatedWorkerError", "BrokenProcessPool"):
+            kind = _fault_kind(exc)
+            if kind == "machine" and type(exc).__name__ in (
+                "TerminatedWorkerError",
+                "BrokenProcessPool",
+            ):
                 codes = re.search(r"exit codes of the workers are (\{[^}]*\})", msg)
                 msg = "a worker process was terminated" + (
                     f" (exit codes {codes.group(1)})" if codes else ""
                 )
             why = hint
-            if not _environmental(exc):
-                # a fault in this code, not in the machine: a resume would stop the same way
-                tb = traceback.extract_tb(exc.__traceback__)
-                where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+            if kind == "import":
                 why = (
-                    f"this is a program fault{where}, not a machine failure: resuming keeps the "
-                    "finished runs but will likely stop the same way; please report it"
+                    "a module could not be imported: check that trajopt and its dependencies "
+                    f"are installed where the runs execute (every dask worker), then {hint}"
+                )
+            elif kind == "program":
+                # a fault in this code, not in the machine: a resume would stop the same way
+                where = _fault_place(exc)
+                why = (
+                    f"this is a program fault{' at ' + where if where else ''}, not a machine "
+                    "failure: resuming keeps the finished runs but will likely stop the same "
+                    "way; please report it"
                 )
             raise SweepError(
                 f"{label} stopped ({type(exc).__name__}: {msg}); {finished()} of {total} runs "

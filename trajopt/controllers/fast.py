@@ -48,14 +48,19 @@ the 12 n state coordinates (``X``, ``p``), about ``H (12 n)^3 = 6e6`` multiply-a
 factorisation (times a small constant), the same order as QDLDL's 2.7 ms for the whole sparse
 KKT matrix (measured with the ``qdldl`` package on the same pattern).
 
-The benchmark makes that bound exact for the system solved here (:func:`trajopt.bench.kkt_bound`
-on :meth:`FastProgram.kkt_matrix`): at 7 agents, H = 10 the KKT system has order 5540 and one
-factorisation under AMD takes 3.0e6 multiply-adds; at one core's dense Cholesky rate (about
-1.1e10 per second here) that is 0.27 ms, and a step's 16-18 factorisations take 4.6-5.3 ms before
-any triangular solve, cone scaling or data handling. QDLDL runs them at about 1.2e9 per second
-(2.5 ms each, half of the step). Over N H = 35 ... 1000 the factorisation work grows like
-(N H)^2.0, faster than the step time (N H)^1.6 so far, which is still partly per-iteration
-overhead.
+The benchmark counts that work for the system solved here (:func:`trajopt.bench.kkt_work` on
+:meth:`FastProgram.kkt_matrix`; counted, not a bound): at 7 agents, H = 10 the KKT system has
+order 5540, and one factorisation under QDLDL's AMD ordering takes 3.0e6 multiply-adds (other
+labellings of the same matrix give AMD orderings down to about 2.5e6). A step does 16-19 of
+them. The ``qdldl`` package runs them at about 1.2e9 per second (2.5 ms each: an estimate of
+about half of Clarabel's step, which also holds the triangular solves with iterative refinement
+and the cone scalings); one core's ``dgemm`` peak is about 3.4e10 per second, at which the
+step's factorisations would take about 1.6 ms. So the arithmetic does not exclude a step of a few
+milliseconds: that would take a compiled interior-point method factorising near the dense rate
+on fronts of at most ~200 columns and spending little else per iteration, which Clarabel's
+supernodal option (faer) does not do at this size (measured slower than QDLDL). Over the scaling
+grid the work grows faster in H than in N (``scaling_work_fit_nh`` in the benchmark's JSON);
+recorded runs are in ``benchmarks/results/``.
 """
 
 from __future__ import annotations
