@@ -541,3 +541,33 @@ def test_kkt_matrix_has_clarabels_pattern_and_is_quasi_definite():
     L = L.toarray() + np.eye(nx + m)
     assert (D > 0).sum() == nx and (D < 0).sum() == m
     np.testing.assert_allclose(L @ np.diag(D) @ L.T, K[np.ix_(perm, perm)], atol=1e-9)
+
+
+def test_case_work_counts_the_cases_program_without_solving(capsys, monkeypatch):
+    """``benchmarks/kkt_work.py`` (the count for cases too large to run): the same numbers as
+    counting the controller's own program, and the script prints them."""
+    import importlib.util
+    from pathlib import Path
+
+    from trajopt import bench
+
+    w = bench.case_work(6, 2, seed=1, iterations=10)
+    sc, _ = S.sparse_rigid(6, 1)
+    c = ConvexMPC(horizon=2)
+    c.reset(sc)
+    ref = bench.factor_statistics(c._program.kkt_matrix(), repeats=0)
+    assert (w["dim"], w["nnz_L"], w["multiply_adds"]) == (
+        ref["dim"],
+        ref["nnz_L"],
+        ref["multiply_adds"],
+    )
+    assert w["step_factor_at_peak_s"] == pytest.approx(11 * w["factor_at_peak_s"])
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.setenv(key, "1")  # the script sets them; restored after the test
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "kkt_work.py"
+    spec = importlib.util.spec_from_file_location("kkt_work", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["6", "2", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"KKT order {ref['dim']}, nnz(L) {ref['nnz_L']}" in out

@@ -388,6 +388,33 @@ def scaling_case(n: int, horizon: int, steps: int = 3, seed: int = 0) -> dict[st
     }
 
 
+def case_work(n: int, horizon: int, seed: int = 0, iterations: float = 20.0) -> dict[str, Any]:
+    """The KKT factorisation work of a scaling case without solving it (``benchmarks/kkt_work.py``):
+    :func:`factor_statistics` (untimed) of the fast ConvexMPC program of ``sparse_rigid(n,
+    seed)`` at ``horizon``, and ``iterations + 1`` factorisations priced at one core's ``dgemm``
+    rate (:func:`peak_rate`; ``iterations`` 20 by default, the median of the measured cases is
+    18-21). For the cases too large to run: N = 1000, H = 10 takes about 3 minutes and 6 GB."""
+    from trajopt.controllers.convex import ConvexMPC
+
+    sc, _ = sparse_rigid(n, seed)
+    c = ConvexMPC(horizon=horizon)
+    c.reset(sc)
+    K = c._program.kkt_matrix()
+    del c
+    out = factor_statistics(K, repeats=0)
+    del K
+    rate = peak_rate()
+    out.update(
+        agents=n,
+        horizon=horizon,
+        peak_multiply_adds_per_s=rate,
+        factor_at_peak_s=out["multiply_adds"] / rate,
+        iterations_assumed=float(iterations),
+        step_factor_at_peak_s=(float(iterations) + 1.0) * out["multiply_adds"] / rate,
+    )
+    return out
+
+
 def fit_exponent(rows: list[dict], key: str = "median_s") -> dict[str, float] | None:
     """Least squares ``log y = a + b log(N H)`` over the measured rows, ``y = row[key]`` (the
     step time by default; ``"factor_multiply_adds"``: the KKT factorisation's work); ``b`` is the
@@ -977,6 +1004,11 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
 
 __all__ = [
     "BenchConfig",
+    "case_work",
+    "factor_statistics",
+    "fit_exponents_nh",
+    "kkt_work",
+    "peak_rate",
     "bench_attitude_batch",
     "bench_mpc_step",
     "bench_scaling",

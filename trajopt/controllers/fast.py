@@ -49,18 +49,21 @@ factorisation (times a small constant), the same order as QDLDL's 2.7 ms for the
 KKT matrix (measured with the ``qdldl`` package on the same pattern).
 
 The benchmark counts that work for the system solved here (:func:`trajopt.bench.kkt_work` on
-:meth:`FastProgram.kkt_matrix`; counted, not a bound): at 7 agents, H = 10 the KKT system has
-order 5540, and one factorisation under QDLDL's AMD ordering takes 3.0e6 multiply-adds (other
-labellings of the same matrix give AMD orderings down to about 2.5e6). A step does 16-19 of
-them. The ``qdldl`` package runs them at about 1.2e9 per second (2.5 ms each: an estimate of
-about half of Clarabel's step, which also holds the triangular solves with iterative refinement
-and the cone scalings); one core's ``dgemm`` peak is about 3.4e10 per second, at which the
-step's factorisations would take about 1.6 ms. So the arithmetic does not exclude a step of a few
-milliseconds: that would take a compiled interior-point method factorising near the dense rate
-on fronts of at most ~200 columns and spending little else per iteration, which Clarabel's
-supernodal option (faer) does not do at this size (measured slower than QDLDL). Over the scaling
-grid the work grows faster in H than in N (``scaling_work_fit_nh`` in the benchmark's JSON);
-recorded runs are in ``benchmarks/results/``.
+:meth:`FastProgram.kkt_matrix`; counted, not a bound). Full run of 2026-12-16
+(``benchmarks/results/``): at 7 agents, H = 10 the KKT system has order 5540, and one
+factorisation under QDLDL's AMD ordering takes 3.0e6 multiply-adds (other labellings of the same
+matrix give AMD orderings down to about 2.5e6). A step does 17 of them (median 16 iterations +
+1). The ``qdldl`` package runs them at 1.16e9 per second: 43 ms, an estimate of half of the 85 ms
+step (Clarabel's own Rust QDLDL is not timed separately; the rest is its triangular solves with
+iterative refinement and the cone scalings). At one core's ``dgemm`` peak (3.5e10 per second)
+the same work takes 1.4 ms. So the arithmetic does not exclude a step of a few milliseconds: that
+would take a compiled interior-point method that factorises near the dense rate on fronts of at
+most ~200 columns and spends little else per iteration, which Clarabel's supernodal option
+(faer) does not do at this size (measured slower than QDLDL). The work grows like N^1.94 H^2.52
+over the scaling grid (the step time so far like N^1.64 H^1.66); at N = 1000, H = 10 one
+factorisation takes 8.7e10 multiply-adds (``benchmarks/kkt_work.py``), 2.5 s at one core's peak,
+so a step of about 20 iterations needs some 50 s of arithmetic on one core (25 s on both at
+peak), far from 1 s, under this formulation and ordering.
 """
 
 from __future__ import annotations
