@@ -807,15 +807,23 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
     summary: dict[str, Any] = {"source": source, "level": res["level"]}
     m = res.get("mpc_step")
     if m is not None:
+
+        def spread(key: str) -> list[float | None]:
+            t = m.get(key) or []
+            return [min(t), max(t)] if t else [None, None]
+
         rows = [
-            ["fast (Clarabel, fixed pattern)", m["fast_median_s"], 1.0, TARGETS["fast_median_s"]],
-            ["cvxpy reference (DPP)", m["cvxpy_median_s"], m["speedup_vs_cvxpy"], None],
-            ["IpoptMPC", m["ipopt_median_s"], m["speedup_vs_ipopt"], None],
-        ]
+            ["fast (Clarabel, fixed pattern)", m["fast_median_s"], *spread("fast_times_s"), 1.0,
+             TARGETS["fast_median_s"]],
+            ["cvxpy reference (DPP)", m["cvxpy_median_s"], *spread("cvxpy_times_s"),
+             m["speedup_vs_cvxpy"], None],
+            ["IpoptMPC", m["ipopt_median_s"], *spread("ipopt_times_s"), m["speedup_vs_ipopt"],
+             None],
+        ]  # fmt: skip
         pdf.table(
             Table(
                 f"MPC step, {m['agents']} agents, H = {m['horizon']}, {m['states']} states",
-                ["controller", "median s per step", "time / fast", "target s"],
+                ["controller", "median s per step", "min s", "max s", "median / fast", "target s"],
                 rows,
                 caption=(
                     f"Targets: fast <= {TARGETS['fast_median_s'] * 1e3:g} ms, >= "
@@ -824,7 +832,11 @@ def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
                     f"objective difference fast/cvxpy {_s(m['objective_rel_diff'], '')}, "
                     f"largest first-input difference {_s(m['first_input_diff_max'], '')} "
                     "(within the solvers' tolerance; see tests/test_fast.py). Timed steps whose "
-                    f"solve did not end 'optimal': {_not_optimal(m)}."
+                    f"solve did not end 'optimal': {_not_optimal(m)}. IpoptMPC's time varies "
+                    "most with the state (its first steps, with large motions, need the most "
+                    "iterations), so its median and ratio depend on how many states are timed: "
+                    f"the full benchmark times {BenchConfig.make('full').mpc_states}, a quick "
+                    f"one {BenchConfig.make('quick').mpc_states}."
                 ),
                 csv="performance_mpc_step.csv",
             )
