@@ -372,3 +372,27 @@ def test_agent_costs_and_optimal_attitudes_per_agent():
     assert np.all(Cp[[3, 6]] == 0) and np.all(np.abs(Cp[0]) > 0)
     with pytest.raises(InputError, match="desired_bearings"):
         attitude.agent_costs(sc.positions, sc.edges, sc.desired_bearings[:-1])
+
+
+@pytest.mark.parametrize(
+    "C",
+    [
+        # Clarabel panics (its PSD step length) on this one; cvxpy raises SolverError on the next
+        [[3.0, 3.0, 1e150], [-0.5, 0.0, 1e-310], [5e-324, -0.5, 1.0]],
+        [[1e150, -0.5, 1e-310], [1.0, 1e-310, 1.0], [-1.0, 0.0, 2.5]],
+    ],
+)
+def test_sdp_failure_is_a_status_and_does_not_poison_later_solves(C):
+    """Regression: a solver failure inside method="sdp" escaped as an exception (a Rust panic,
+    a BaseException, or cvxpy's SolverError), and after a panic cvxpy re-used the failed solver,
+    which panicked on every later SDP in the process (the report's Lemma 1 section broke after
+    the fuzz test). Now the matrix's status is "solver_error" with a NaN rotation, and the next
+    solve is optimal and agrees with the eigenvector path."""
+    bad = attitude.maximize_alignment(np.array(C), method="sdp")
+    assert bad.status == "solver_error" and np.isnan(bad.rotation).all()
+    rng = np.random.default_rng(0)
+    G = rng.normal(size=(3, 3))
+    good = attitude.maximize_alignment(G, method="sdp")
+    ref = attitude.maximize_alignment(G, method="eig")
+    assert good.status == "optimal"
+    assert abs(float(good.value) - float(ref.value)) <= 1e-6 * max(1.0, abs(float(ref.value)))

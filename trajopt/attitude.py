@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.errors import InputError
+from trajopt.errors import InputError, recordable_error
 from trajopt.formation import as_edges, relative_directions
 from trajopt.lift import adjoint, basis, project
 
@@ -132,9 +132,20 @@ def _sdp_problem():
 
 
 def _solve_sdp(C: Array) -> tuple[Array, str, float]:
+    """One solve of eq. (16); a solver failure is the matrix's status ``"solver_error"``, never an
+    exception (cvxpy's SolverError, e.g. at |C| ~ 1e150, or a Rust panic inside Clarabel, e.g.
+    its PSD step length on subnormal data). After a failure the compiled problem is dropped:
+    cvxpy would otherwise re-use the failed Clarabel solver, which panicked on every later solve
+    in the same process (regression: it broke the report after a fuzz test)."""
     prob, M, Z, trace = _sdp_problem()
     M.value = adjoint(C)
-    prob.solve(solver="CLARABEL")
+    try:
+        prob.solve(solver="CLARABEL")
+    except BaseException as exc:
+        if not recordable_error(exc):
+            raise
+        _sdp_problem.cache_clear()
+        return np.full((4, 4), np.nan), "solver_error", float("nan")
     if Z.value is None:
         return np.full((4, 4), np.nan), str(prob.status), float("nan")
     Zv = 0.5 * (Z.value + Z.value.T)

@@ -16,4 +16,11 @@ class InputError(ValueError):
     """Bad input, refused with a message that names the item at fault."""
 
 
-__all__ = ["InputError"]
+def recordable_error(exc: BaseException) -> bool:
+    """Whether an exception from a controller or its solver is a failure to record (the run goes
+    on): any ``Exception``, and a Rust panic inside a solver (pyo3 raises it as
+    ``PanicException``, a ``BaseException``); not ``KeyboardInterrupt`` or ``SystemExit``."""
+    return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
+
+
+__all__ = ["InputError", "recordable_error"]

@@ -28,7 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import InputError
+from trajopt.errors import InputError, recordable_error
 from trajopt.formation import bearing_error, relative_directions
 from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3
@@ -199,13 +199,6 @@ class Trajectory:
             meta=meta["meta"],
             **arrays,
         )
-
-
-def recordable_error(exc: BaseException) -> bool:
-    """Whether an exception from a controller or its solver is a failure to record (the run goes
-    on): any ``Exception``, and a Rust panic inside a solver (pyo3 raises it as
-    ``PanicException``, a ``BaseException``); not ``KeyboardInterrupt`` or ``SystemExit``."""
-    return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
 
 
 def simulate(

@@ -62,12 +62,12 @@ from numpy.typing import NDArray
 
 from trajopt.controllers import fast
 from trajopt.controllers.fast import StepData
-from trajopt.errors import InputError
+from trajopt.errors import InputError, recordable_error
 from trajopt.formation import guarded_pairs, relative_directions
 from trajopt.lie import hat, vee
 from trajopt.lift import basis, lift_of, project
 from trajopt.scenario import Scenario, check_horizon
-from trajopt.simulate import State, plant_step, recordable_error
+from trajopt.simulate import State, plant_step
 
 Array = np.ndarray
 

@@ -76,9 +76,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from trajopt.errors import InputError
+from trajopt.errors import InputError, recordable_error
 from trajopt.lift import basis
-from trajopt.simulate import recordable_error
 
 Array = np.ndarray
 
