@@ -403,10 +403,13 @@ def test_non_rigid_file_warns_once_with_rank_and_deficit(tmp_path):
     assert msgs[0].startswith(f"{path}: scenario 'scenario': desired formation is not")
     assert "rank 6 of 11 needed (deficit 5)" in msgs[0]
     assert caught[0].filename == __file__  # attributed to the caller of load()
-    # without desired positions the rank is taken at the initial positions, and it says so
+    # without desired positions the rank is taken at a realisation of the desired bearings
+    # (session 4; before, at the initial positions), and it says so
     d = _non_rigid_dict()
     del d["desired_positions"]
-    with pytest.warns(sc.NonRigidWarning, match=r"rigidity at the initial positions.*deficit 5"):
+    with pytest.warns(
+        sc.NonRigidWarning, match=r"a realisation of the desired bearings\).*deficit 5"
+    ):
         sc.load(write(tmp_path, "cycle2.toml", d))
 
 

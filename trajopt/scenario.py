@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import InputError
 from trajopt.formation import as_edges, bearings, relative_directions, rigidity_report
 from trajopt.lie import random_rotation
+from trajopt.realisation import REALISE_MAX_AGENTS, Realisation, realise_bearings
 
 Array = NDArray[np.float64]
 
@@ -66,6 +67,11 @@ def check_horizon(horizon: object, what: str = "horizon") -> int:
 
 class NonRigidWarning(UserWarning):
     """The desired formation is not infinitesimally bearing rigid: the target is not unique."""
+
+
+class UnrealisedBearingsWarning(UserWarning):
+    """No configuration producing the desired bearings was found (they may be inconsistent, and
+    then no controller brings the bearing error to zero); see :mod:`trajopt.realisation`."""
 
 
 def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
@@ -335,10 +341,38 @@ class Scenario:
             R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
         return self.desired_positions, R
 
-    def rigidity(self):
-        """Rigidity report of the desired configuration (or of the initial state if unknown)."""
+    def realisation(self, restarts: int = 4, seed: int = 0) -> Realisation | None:
+        """A configuration that produces the desired bearings, searched from the initial
+        attitudes (:func:`trajopt.realisation.realise_bearings`); None for teams of more than
+        ``REALISE_MAX_AGENTS`` agents (not searched). With a desired configuration given, its
+        bearings are the desired ones by construction and this search is not needed."""
+        if self.n > REALISE_MAX_AGENTS:
+            return None
+        return realise_bearings(
+            self.desired_bearings, self.edges, self.n, self.rotations, restarts=restarts, seed=seed
+        )
+
+    def _rigidity_configuration(self) -> tuple[Array, Array, str, Realisation | None]:
+        """Where the target's rigidity is tested, what to call it, and the realisation search
+        (None when a desired configuration is given or the team is too large to search)."""
         target = self.target_configuration()
-        p, R = target if target is not None else (self.positions, self.rotations)
+        if target is not None:
+            return target[0], target[1], "desired formation", None
+        r = self.realisation()
+        if r is not None and r.realised:
+            where = "desired formation (a realisation of the desired bearings)"
+            return r.positions, r.rotations, where, r
+        where = "formation (no desired_positions given" + (
+            f" and the {self.n} agents are too many to search for a realisation"
+            if r is None
+            else " and no realisation of the desired bearings found"
+        )
+        return self.positions, self.rotations, where + ": rigidity at the initial positions)", r
+
+    def rigidity(self):
+        """Rigidity report of the desired configuration: the given one, else a realisation of the
+        desired bearings (:meth:`realisation`), else the initial state."""
+        p, R, _, _ = self._rigidity_configuration()
         return rigidity_report(p, R, self.edges)
 
     def with_initial_state(self, positions: ArrayLike, rotations: ArrayLike) -> Scenario:
@@ -541,13 +575,18 @@ def _warn_if_not_rigid(s: Scenario, where: str = "", stacklevel: int = 3) -> Sce
     :func:`load` and the built-ins), never by ``Scenario`` itself: ``dataclasses.replace`` and
     :meth:`Scenario.with_initial_state` do not warn again.
     """
-    rep = s.rigidity()
-    if not rep.rigid:
-        at = (
-            "desired formation"
-            if s.desired_positions is not None
-            else "formation (no desired_positions given: rigidity at the initial positions)"
+    p, R, at, real = s._rigidity_configuration()
+    if real is not None and not real.realised:
+        warnings.warn(
+            f"{where}scenario '{s.name}': no configuration producing the desired bearings was "
+            f"found (local search from {real.starts} starting attitudes; smallest largest "
+            f"bearing difference {real.error:.3g}): the bearings may be inconsistent, and then "
+            "no controller brings the bearing error to zero",
+            UnrealisedBearingsWarning,
+            stacklevel=stacklevel + 1,
         )
+    rep = rigidity_report(p, R, s.edges)
+    if not rep.rigid:
         warnings.warn(
             f"{where}scenario '{s.name}': {at} is not infinitesimally bearing rigid: "
             + rep.summary(),
