@@ -388,10 +388,13 @@ def test_sdp_failure_is_a_status_and_does_not_poison_later_solves(C):
     which panicked on every later SDP in the process (the report's Lemma 1 section broke after
     the fuzz test). Now the matrix's status is "solver_error" with a NaN rotation, and the next
     solve is optimal and agrees with the eigenvector path."""
-    bad = attitude.maximize_alignment(np.array(C), method="sdp")
-    assert bad.status == "solver_error" and np.isnan(bad.rotation).all()
     rng = np.random.default_rng(0)
     G = rng.normal(size=(3, 3))
+    # warm first: the poisoning needs a Clarabel solver already cached in the compiled problem
+    # (run alone, without this solve, the test passed even with the fix removed)
+    assert attitude.maximize_alignment(G, method="sdp").status == "optimal"
+    bad = attitude.maximize_alignment(np.array(C), method="sdp")
+    assert bad.status == "solver_error" and np.isnan(bad.rotation).all()
     good = attitude.maximize_alignment(G, method="sdp")
     ref = attitude.maximize_alignment(G, method="eig")
     assert good.status == "optimal"

@@ -133,3 +133,65 @@ def test_bad_input_is_named():
         rz.realise_bearings(direct_bearings(p, R, e), e, 1)
     with pytest.raises(InputError, match="restarts"):
         rz.realise_bearings(direct_bearings(p, R, e), e, 3, restarts=0)
+
+
+def test_position_step_solves_its_constrained_least_squares_away_from_the_kernel():
+    """Oracle: the KKT system of min p^T L p s.t. c^T p = m, T^T p = 0 (translations), solved
+    here densely, with directions g that no configuration realises (random unit vectors)."""
+    rng = np.random.default_rng(4)
+    n = 6
+    e = np.array([(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < 0.6])
+    g = rng.normal(size=(len(e), 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    q = rz._position_step(g, e, n)
+    L = np.zeros((3 * n, 3 * n))
+    c = np.zeros(3 * n)
+    for (i, j), gk in zip(e, g, strict=True):
+        a = np.zeros(n)
+        a[i], a[j] = 1.0, -1.0
+        L += np.kron(np.outer(a, a), np.eye(3) - np.outer(gk, gk))
+        c += np.kron(a, gk)
+    T = np.kron(np.ones((n, 1)), np.eye(3))
+    K = np.block(
+        [
+            [2 * L, c[:, None], T],
+            [c[None, :], np.zeros((1, 1)), np.zeros((1, 3))],
+            [T.T, np.zeros((3, 1)), np.zeros((3, 3))],
+        ]
+    )
+    rhs = np.concatenate([np.zeros(3 * n), [len(e)], np.zeros(3)])
+    ref = np.linalg.solve(K, rhs)[: 3 * n].reshape(n, 3)
+    np.testing.assert_allclose(q, ref, atol=1e-9 * np.abs(ref).max())
+
+
+def test_levenberg_marquardt_converges_fast_near_a_realisation():
+    """From a realisation perturbed by ~1e-3 (positions and body-frame rotations), three
+    iterations reach 1e-8: the Jacobian (the rigidity matrix, eq. (5)) and the exp-map update
+    agree in convention (a world-frame update would stall)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", S.NonRigidWarning)
+        sc = S.random_rigid(8, 5)
+    rng = np.random.default_rng(0)
+    p = sc.desired_positions + 1e-3 * rng.normal(size=(8, 3))
+    R = sc.desired_rotations @ exp_so3(1e-3 * rng.normal(size=(8, 3)))
+    q, Q = rz._refine(p, R, sc.edges, sc.desired_bearings, max_iter=3, tol=1e-8)
+    assert np.abs(direct_bearings(q, Q, sc.edges) - sc.desired_bearings).max() <= 1e-8
+
+
+@pytest.mark.parametrize("direction", ["measured", "measuring"])
+def test_an_agent_on_one_one_way_edge_is_realised(direction):
+    """Regression (review): an agent on a single one-way edge let the position step slide it
+    along that bearing and collapse every other agent onto one point, and the scenario warned
+    about realisable bearings (1 of 10 realised on such graphs)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", S.NonRigidWarning)
+        sc = S.random_rigid(12, 2)
+    rng = np.random.default_rng(7)
+    p = np.vstack([sc.desired_positions, sc.desired_positions[0] + rng.normal(size=3)])
+    R = np.concatenate([sc.desired_rotations, random_rotation(rng, 1)])
+    extra = [[0, 12]] if direction == "measured" else [[12, 0]]
+    e = np.vstack([sc.edges, extra])
+    b = direct_bearings(p, R, e)
+    for k in range(3):
+        r = rz.realise_bearings(b, e, 13, random_rotation(rng, 13), seed=k)
+        assert r.realised, (k, r.error)

@@ -16,15 +16,20 @@ a realisation by alternating the two convex subproblems the bearings pose:
 * positions held, the rotations: Lemma 1 for every agent
   (:func:`trajopt.attitude.optimal_attitudes`), which minimises the bearing error over ``R``.
 
-Each step does not increase its own subproblem's cost, and a realisation is a fixed point. The
-search is local: it starts from the given rotations and then from ``restarts - 1`` random ones.
-A found realisation certifies that the bearings are realisable (its bearings are checked against
-the desired ones with :func:`trajopt.formation.bearings`); not finding one is evidence, not proof,
-that they are not.
+The two subproblems minimise different costs (a length-weighted projection error and the
+normalised bearing error), so the alternation is not a descent method: it is a short warm start
+(its best iterate is kept). The search then minimises ``1/2 |b(p, R) - b*|^2`` by
+Levenberg-Marquardt over SE(3)^n with the rigidity matrix (eq. (5)) as Jacobian, which does the
+real work and converges fast near a realisation. Starts: the given attitudes (and positions, for
+a last Levenberg-Marquardt start from them when every alternation degenerates), then
+``restarts - 1`` random attitudes. A realisation found certifies that the bearings are
+realisable (its bearings are checked against the desired ones with
+:func:`trajopt.formation.bearings`); not finding one is evidence, not proof, that they are not.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +53,7 @@ class Realisation:
 
     Attributes
     ----------
-    positions : (n, 3) the best configuration found (centred, scale fixed by the search).
+    positions : (n, 3) the best configuration found (centred; its scale is arbitrary).
     rotations : (n, 3, 3) its attitudes.
     error : largest ``|b_ij(p, R) - b*_ij|`` over the edges (0 for an exact realisation).
     realised : ``error <= tol``.
@@ -82,13 +87,36 @@ def _position_step(g: Array, e: Array, n: int) -> Array | None:
     w, V = np.linalg.eigh(0.5 * (L + L.T))
     # min p^T L p subject to c^T p = m: p ~ L^+ c, except that a kernel direction with c . v != 0
     # (a realisation: the current positions themselves) wins outright; a tiny shift delta makes
-    # that limit numerical. Translations are in the kernel but orthogonal to c: no weight.
-    delta = 1e-13 * max(1.0, float(w[-1]))
-    x = V @ ((V.T @ c) / (np.maximum(w, 0.0) + delta))
-    denom = float(c @ x)
-    if not np.isfinite(denom) or denom <= 0:
-        return None
-    return (m * x / denom).reshape(n, 3)
+    # that limit numerical. Translations are in the kernel but orthogonal to c: no weight. With
+    # wrong attitudes the kernel can also hold motions that slide an agent along its only bearing,
+    # and putting all weight there collapses the others onto one point: then the pseudo-inverse
+    # on the rest of the spectrum is used instead.
+    w = np.maximum(w, 0.0)
+    top = max(1.0, float(w[-1]))
+    coef = V.T @ c
+    rest = w > 1e-10 * top
+    inv = np.zeros_like(w)
+    inv[rest] = 1.0 / w[rest]
+    for x in (V @ (coef / (w + 1e-13 * top)), V @ (coef * inv)):
+        denom = float(c @ x)
+        if not np.isfinite(denom) or denom <= 0:
+            continue
+        q = (m * x / denom).reshape(n, 3)
+        q = q - q.mean(axis=0)
+        if _distinct(q, e):
+            return q
+    return None
+
+
+#: Smallest measured-edge length, relative to the configuration's size, counted as distinct.
+_MIN_RELATIVE_EDGE = 1e-9
+
+
+def _distinct(q: Array, e: Array) -> bool:
+    """Whether every measured pair of ``q`` is apart (else no bearing is defined there)."""
+    d = np.linalg.norm(q[e[:, 0]] - q[e[:, 1]], axis=1)
+    size = float(np.abs(q - q.mean(axis=0)).max())
+    return bool(size > 0 and (d > _MIN_RELATIVE_EDGE * size).all())
 
 
 def _refine(
@@ -97,7 +125,7 @@ def _refine(
     """Levenberg-Marquardt on ``1/2 |b(p, R) - b*|^2`` over SE(3)^n, steps through the exp map
     (body-frame rotations, as the rigidity matrix :func:`trajopt.formation.rigidity_matrix`,
     eq. (5)); the damping also fixes the 7 trivial motions. Converges quadratically near a
-    realisation, where the alternation of the two subproblems is only linear."""
+    realisation; stops when ten accepted steps in a row gain less than 1e-6 of the cost."""
     n = len(p)
 
     def residual(p_: Array, R_: Array) -> Array:
@@ -106,9 +134,10 @@ def _refine(
     r = residual(p, R)
     f = float(r @ r)
     mu = 1e-3
+    slow = 0
     for _ in range(max_iter):
-        if np.abs(r).max() <= 0.1 * tol:
-            break
+        if np.abs(r).max() <= 0.1 * tol or slow >= 10:
+            break  # realised, or ten steps in a row gained less than 1e-6 of the cost
         J = rigidity_matrix(p, R, e)
         JtJ = J.T @ J
         g = J.T @ r
@@ -121,6 +150,7 @@ def _refine(
                 r_new = residual(q, S)
                 f_new = float(r_new @ r_new)
                 if f_new < f:
+                    slow = slow + 1 if f_new > f * (1 - 1e-6) else 0
                     p, R, r, f = q, S, r_new, f_new
                     mu = max(mu / 3.0, 1e-12)
                     break
@@ -135,10 +165,12 @@ def realise_bearings(
     edges: ArrayLike,
     n: int,
     rotations: ArrayLike | None = None,
+    positions: ArrayLike | None = None,
     restarts: int = 4,
     max_iter: int = 300,
     tol: float = 1e-8,
     seed: int = 0,
+    warm_iter: int = 20,
 ) -> Realisation:
     """Search for a configuration whose body-frame bearings are ``desired_bearings`` (eq. (2)).
 
@@ -151,19 +183,25 @@ def realise_bearings(
         Number of agents.
     rotations : array_like, shape (n, 3, 3), optional
         First starting attitudes (identity if omitted); later starts are random.
+    positions : array_like, shape (n, 3), optional
+        With ``rotations``, a last Levenberg-Marquardt start when no alternation produced a
+        configuration with distinct measured agents.
     restarts : int
         Starting attitudes tried at most (the search stops at the first realisation).
     max_iter : int
-        Alternations per start.
+        Levenberg-Marquardt iterations per start.
     tol : float
         A configuration whose largest bearing difference is at most ``tol`` is a realisation.
     seed : int
         Seed of the random starts.
+    warm_iter : int
+        Alternations of the warm start (module docstring).
 
     Returns
     -------
     Realisation
-        The best configuration found over all starts.
+        The best configuration found over all starts (centred); ``error`` is inf when no start
+        gave a configuration with distinct measured agents.
     """
     e = as_edges(edges)
     n = int(n)
@@ -171,48 +209,59 @@ def realise_bearings(
     b = np.asarray(desired_bearings, dtype=float)
     if b.shape != (len(e), 3) or not np.isfinite(b).all():
         raise InputError(f"desired_bearings must be finite, of shape ({len(e)}, 3)")
-    if restarts < 1 or max_iter < 1:
-        raise InputError("restarts and max_iter must be at least 1")
-    rng = np.random.default_rng(seed)
+    if restarts < 1 or max_iter < 1 or warm_iter < 0:
+        raise InputError("restarts and max_iter must be at least 1, warm_iter at least 0")
     R0 = np.broadcast_to(np.eye(3), (n, 3, 3)) if rotations is None else np.asarray(rotations)
+    if R0.shape != (n, 3, 3):
+        raise InputError(f"rotations must have shape ({n}, 3, 3), got {R0.shape}")
+    p0 = None if positions is None else np.asarray(positions, dtype=float)
+    if p0 is not None and p0.shape != (n, 3):
+        raise InputError(f"positions must have shape ({n}, 3), got {p0.shape}")
+    rng = np.random.default_rng(seed)
+
+    def error(p: Array, R: Array) -> float:
+        return float(np.linalg.norm(bearings(p, R, e) - b, axis=1).max())
+
     best: Realisation | None = None
-    for start in range(restarts):
-        R = np.array(R0 if start == 0 else random_rotation(rng, n), dtype=float)
-        p, err, used = None, np.inf, 0
-        for it in range(1, max_iter + 1):
-            used = it
-            g = np.einsum("mab,mb->ma", R[e[:, 0]], b)  # world directions R_i b*_ij
-            q = _position_step(g, e, n)
-            if q is None:
-                break
-            d = np.linalg.norm(q[e[:, 0]] - q[e[:, 1]], axis=1)
-            if not (d > 1e-12 * max(1.0, float(np.abs(q).max()))).all():
-                break  # two measured agents coincide: no bearing there
-            R = optimal_attitudes(q, e, b).rotation
-            p = q
-            new = float(np.linalg.norm(bearings(p, R, e) - b, axis=1).max())
-            done = new <= tol or new >= err * (1 - 1e-6)  # realised, or no more progress
-            err = min(err, new)
-            if done:
-                break
-        if p is not None and err > tol:
+    tried = 0
+    starts: list[tuple[Array, Array | None]] = [(np.array(R0, dtype=float), None)]
+    for k in range(1, restarts + 1):
+        if k == restarts:
+            if p0 is not None and _distinct(p0, e):
+                starts.append((np.array(R0, dtype=float), p0 - p0.mean(axis=0)))
+            continue
+        starts.append((random_rotation(rng, n), None))
+    for R, given in starts:
+        if best is not None and (best.realised or (given is not None and best.error < np.inf)):
+            break  # the given-positions start is only a last resort
+        tried += 1
+        p, err, used = given, np.inf if given is None else error(given, R), 0
+        if given is None:
+            Rk, stale = R, 0
+            for it in range(1, warm_iter + 1):
+                g = np.einsum("mab,mb->ma", Rk[e[:, 0]], b)  # world directions R_i b*_ij
+                q = _position_step(g, e, n)
+                if q is None:
+                    break
+                Rk = optimal_attitudes(q, e, b).rotation
+                new = error(q, Rk)
+                if new < err:
+                    p, R, err, used, stale = q, Rk, new, it, 0
+                else:
+                    stale += 1
+                if err <= tol or stale >= 3:
+                    break
+        if p is None:
+            continue
+        if err > tol:
             p, R = _refine(p, R, e, b, max_iter, tol)
-            err = float(np.linalg.norm(bearings(p, R, e) - b, axis=1).max())
-        if p is not None and (best is None or err < best.error):
-            best = Realisation(p, R, err, err <= tol, start + 1, used)
-        if best is not None and best.realised:
-            break
+            err = error(p, R)
+        if best is None or err < best.error:
+            best = Realisation(p - p.mean(axis=0), R, err, err <= tol, tried, used)
     if best is None:
         z = np.zeros((n, 3))
-        return Realisation(z, np.array(R0, dtype=float), np.inf, False, restarts, 0)
-    return Realisation(
-        best.positions,
-        best.rotations,
-        best.error,
-        best.realised,
-        min(start + 1, restarts),
-        best.iterations,
-    )
+        return Realisation(z, np.array(R0, dtype=float), np.inf, False, tried, 0)
+    return dataclasses.replace(best, starts=tried)
 
 
 __all__ = ["REALISE_MAX_AGENTS", "Realisation", "realise_bearings"]

@@ -12,6 +12,7 @@ paper does.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
@@ -348,9 +349,24 @@ class Scenario:
         bearings are the desired ones by construction and this search is not needed."""
         if self.n > REALISE_MAX_AGENTS:
             return None
+        if (restarts, seed) == (4, 0):
+            return self._default_realisation  # computed once per scenario object
+        return self._realise(restarts, seed)
+
+    def _realise(self, restarts: int, seed: int) -> Realisation:
         return realise_bearings(
-            self.desired_bearings, self.edges, self.n, self.rotations, restarts=restarts, seed=seed
+            self.desired_bearings,
+            self.edges,
+            self.n,
+            self.rotations,
+            self.positions,
+            restarts=restarts,
+            seed=seed,
         )
+
+    @functools.cached_property
+    def _default_realisation(self) -> Realisation:
+        return self._realise(4, 0)
 
     def _rigidity_configuration(self) -> tuple[Array, Array, str, Realisation | None]:
         """Where the target's rigidity is tested, what to call it, and the realisation search
@@ -577,11 +593,15 @@ def _warn_if_not_rigid(s: Scenario, where: str = "", stacklevel: int = 3) -> Sce
     """
     p, R, at, real = s._rigidity_configuration()
     if real is not None and not real.realised:
+        found = (
+            f"smallest largest bearing difference {real.error:.3g}"
+            if np.isfinite(real.error)
+            else "no start gave a configuration with distinct measured agents"
+        )
         warnings.warn(
             f"{where}scenario '{s.name}': no configuration producing the desired bearings was "
-            f"found (local search from {real.starts} starting attitudes; smallest largest "
-            f"bearing difference {real.error:.3g}): the bearings may be inconsistent, and then "
-            "no controller brings the bearing error to zero",
+            f"found (local search from {real.starts} starts; {found}): the bearings may be "
+            "inconsistent, and then no controller brings the bearing error to zero",
             UnrealisedBearingsWarning,
             stacklevel=stacklevel + 1,
         )

@@ -447,11 +447,13 @@ def load_config(path: str | Path) -> SweepConfig:
 # ---------------------------------------------------------------------- one run
 def build_scenario(spec: RunSpec):
     """The scenario of a spec (built-in by name and seed, or loaded from its file)."""
-    from trajopt.scenario import NonRigidWarning, load, named
+    from trajopt.scenario import NonRigidWarning, UnrealisedBearingsWarning, load, named
 
     with warnings.catch_warnings():
-        # recorded as the "rigid" column (the command line warns once, when the config is read)
+        # recorded as the "rigid" column (the command line warns once, when the config is read,
+        # also about bearings it could not realise)
         warnings.simplefilter("ignore", NonRigidWarning)
+        warnings.simplefilter("ignore", UnrealisedBearingsWarning)
         if spec.scenario_sha256 is not None or is_scenario_file(spec.scenario):
             if spec.scenario_sha256 is not None:
                 now = hashlib.sha256(Path(spec.scenario).read_bytes()).hexdigest()
