@@ -123,6 +123,8 @@ def test_scenarios_search_a_realisation_only_without_a_desired_configuration(mon
     monkeypatch.setattr(S, "REALISE_MAX_AGENTS", 2)
     assert s.realisation() is None  # too many agents to search: not searched
     assert "too many to search" in s._rigidity_configuration()[2]
+    with pytest.warns(S.UnrealisedBearingsWarning, match=r"not checked for realisability \(3"):
+        S.from_dict({k: np.asarray(v).tolist() for k, v in good.items()})  # and it says so
 
 
 def test_bad_input_is_named():

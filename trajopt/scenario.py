@@ -605,6 +605,14 @@ def _warn_if_not_rigid(s: Scenario, where: str = "", stacklevel: int = 3) -> Sce
             UnrealisedBearingsWarning,
             stacklevel=stacklevel + 1,
         )
+    elif real is None and s.target_configuration() is None:
+        warnings.warn(
+            f"{where}scenario '{s.name}': the desired bearings were not checked for "
+            f"realisability ({s.n} agents, more than REALISE_MAX_AGENTS = {REALISE_MAX_AGENTS}; "
+            "trajopt.realisation.realise_bearings searches at any size)",
+            UnrealisedBearingsWarning,
+            stacklevel=stacklevel + 1,
+        )
     rep = rigidity_report(p, R, s.edges)
     if not rep.rigid:
         warnings.warn(
