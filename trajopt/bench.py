@@ -201,7 +201,9 @@ def peak_rate(n: int = 1000, repeats: int = 3, seed: int = 0) -> float:
     return n**3 / best
 
 
-def kkt_work(program: Any, iterations: float, peak_n: int = 1000) -> dict[str, Any]:
+def kkt_work(
+    program: Any, iterations: float, peak_n: int = 1000, repeats: int = 5
+) -> dict[str, Any]:
     """What the factorisations of one MPC step cost, counted and priced (not a bound).
 
     ``program`` is a :class:`~trajopt.controllers.fast.FastProgram`, ``iterations`` the median
@@ -212,16 +214,17 @@ def kkt_work(program: Any, iterations: float, peak_n: int = 1000) -> dict[str, A
     Rust QDLDL is not timed separately), and ``step_factor_at_peak_s``, the same work at one
     core's ``dgemm`` rate (:func:`peak_rate`): an optimistic price, which an ideal supernodal
     code on this pattern and ordering could approach but not pass on one core. Another
-    ordering, formulation, iteration count or more cores change both.
+    ordering, formulation, iteration count or more cores change both. ``repeats=0`` skips the
+    qdldl timing (``step_factor_qdldl_s`` None).
     """
-    out = factor_statistics(program.kkt_matrix())
+    out = factor_statistics(program.kkt_matrix(), repeats=repeats)
     rate = peak_rate(peak_n)
     its = float(iterations) + 1.0
     out["peak_multiply_adds_per_s"] = rate
     out["factor_at_peak_s"] = out["multiply_adds"] / rate
     out["iterations_median"] = float(iterations)
     out["step_factor_at_peak_s"] = its * out["factor_at_peak_s"]
-    out["step_factor_qdldl_s"] = its * out["refactor_s"]
+    out["step_factor_qdldl_s"] = None if out["refactor_s"] is None else its * out["refactor_s"]
     return out
 
 
@@ -398,20 +401,10 @@ def case_work(n: int, horizon: int, seed: int = 0, iterations: float = 20.0) -> 
 
     sc, _ = sparse_rigid(n, seed)
     c = ConvexMPC(horizon=horizon)
-    c.reset(sc)
-    K = c._program.kkt_matrix()
-    del c
-    out = factor_statistics(K, repeats=0)
-    del K
-    rate = peak_rate()
-    out.update(
-        agents=n,
-        horizon=horizon,
-        peak_multiply_adds_per_s=rate,
-        factor_at_peak_s=out["multiply_adds"] / rate,
-        iterations_assumed=float(iterations),
-        step_factor_at_peak_s=(float(iterations) + 1.0) * out["multiply_adds"] / rate,
-    )
+    c.reset(sc)  # builds the program only: no solver yet
+    out = kkt_work(c._program, iterations, repeats=0)
+    out["iterations_assumed"] = out.pop("iterations_median")  # assumed, not measured here
+    out.update(agents=n, horizon=horizon)
     return out
 
 

@@ -224,13 +224,11 @@ def realise_bearings(
 
     best: Realisation | None = None
     tried = 0
-    starts: list[tuple[Array, Array | None]] = [(np.array(R0, dtype=float), None)]
-    for k in range(1, restarts + 1):
-        if k == restarts:
-            if p0 is not None and _distinct(p0, e):
-                starts.append((np.array(R0, dtype=float), p0 - p0.mean(axis=0)))
-            continue
-        starts.append((random_rotation(rng, n), None))
+    first = np.array(R0, dtype=float)
+    starts: list[tuple[Array, Array | None]] = [(first, None)]
+    starts += [(random_rotation(rng, n), None) for _ in range(restarts - 1)]
+    if p0 is not None and _distinct(p0, e):
+        starts.append((first, p0 - p0.mean(axis=0)))  # the last resort (loop below)
     for R, given in starts:
         if best is not None and (best.realised or (given is not None and best.error < np.inf)):
             break  # the given-positions start is only a last resort
