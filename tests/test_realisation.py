@@ -197,3 +197,23 @@ def test_an_agent_on_one_one_way_edge_is_realised(direction):
     for k in range(3):
         r = rz.realise_bearings(b, e, 13, random_rotation(rng, 13), seed=k)
         assert r.realised, (k, r.error)
+
+
+def test_bearings_written_with_seven_decimals_are_realised_by_the_scenario():
+    """Regression: the scenario judged its realisation at the search's default 1e-8, so bearings
+    rounded to 7 decimals (as a hand-written TOML carries them; error ~5e-8) warned that no
+    configuration produces them. The scenario now uses UNIT_TOL, the tolerance its bearings are
+    held to elsewhere; bearings off by far more than that still warn (triangle test above)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", S.NonRigidWarning)
+        sc = S.random_rigid(6, 1)
+    d = sc.to_dict()
+    del d["desired_positions"]
+    d.pop("desired_rotations", None)
+    d["desired_bearings"] = np.round(np.array(d["desired_bearings"]), 7).tolist()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        s = S.from_dict(d)
+    assert not [w for w in caught if issubclass(w.category, S.UnrealisedBearingsWarning)]
+    r = s.realisation()
+    assert r.realised and 1e-8 < r.error <= S.UNIT_TOL

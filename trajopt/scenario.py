@@ -343,10 +343,11 @@ class Scenario:
         return self.desired_positions, R
 
     def realisation(self, restarts: int = 4, seed: int = 0) -> Realisation | None:
-        """A configuration that produces the desired bearings, searched from the initial
-        attitudes (:func:`trajopt.realisation.realise_bearings`); None for teams of more than
-        ``REALISE_MAX_AGENTS`` agents (not searched). With a desired configuration given, its
-        bearings are the desired ones by construction and this search is not needed."""
+        """A configuration that produces the desired bearings to :data:`UNIT_TOL`, searched from
+        the initial attitudes (:func:`trajopt.realisation.realise_bearings`); None for teams of
+        more than ``REALISE_MAX_AGENTS`` agents (not searched). With a desired configuration
+        given, its bearings are the desired ones by construction and this search is not
+        needed."""
         if self.n > REALISE_MAX_AGENTS:
             return None
         if (restarts, seed) == (4, 0):
@@ -354,6 +355,9 @@ class Scenario:
         return self._realise(restarts, seed)
 
     def _realise(self, restarts: int, seed: int) -> Realisation:
+        # judged at UNIT_TOL, the tolerance the desired bearings themselves are held to (unit
+        # length, agreement with a given configuration): bearings written with 7 decimals were
+        # reported as not realised at the search's own default, 1e-8
         return realise_bearings(
             self.desired_bearings,
             self.edges,
@@ -361,6 +365,7 @@ class Scenario:
             self.rotations,
             self.positions,
             restarts=restarts,
+            tol=UNIT_TOL,
             seed=seed,
         )
 
