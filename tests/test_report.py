@@ -190,22 +190,23 @@ def test_study_module_fills_its_section(tmp_path, monkeypatch):
     class FakeStudies:
         @staticmethod
         def horizon_study(cfg, out_dir=None):
-            fig = Figure(figsize=(4, 3))
-            fig.add_subplot().plot([1, 2, 3])
-            return {
-                "text": "horizon grid 1, 2, 3",
-                "config": {"horizons": "1, 2, 3"},
-                "tables": [
-                    {
-                        "title": "per horizon",
-                        "columns": ["H", "cost"],
-                        "rows": [[1, 2.5]],
-                        "csv": "horizon.csv",
-                    }
+            from trajopt.studies import FigureSpec, StudyResult
+            from trajopt.tables import Table
+
+            return StudyResult(
+                name="horizon",
+                title="MPC horizon study",
+                findings=["horizon grid 1, 2, 3"],
+                config={"horizons": "1, 2, 3"},
+                tables=[Table("per horizon", ["H", "cost"], [[1, 2.5]], csv="horizon.csv")],
+                figures=[
+                    FigureSpec(
+                        "a", lambda fig: fig.add_subplot().plot([1, 2, 3]), "cost against H"
+                    ),
+                    FigureSpec("b", lambda fig: fig.add_subplot(), "vector"),
                 ],
-                "figures": [(fig, "cost against H"), (lambda sub: sub.add_subplot(), "vector")],
-                "summary": {"best_H": 3},
-            }
+                summary={"best_H": 3},
+            )
 
     from trajopt import studies
 

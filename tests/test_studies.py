@@ -221,20 +221,20 @@ def test_run_is_a_pure_function_of_its_spec():
 
 # ------------------------------------------------------------------------------- the studies
 def check_tables(res, expected: dict[str, tuple[str, ...]]):
-    assert set(res) == {"text", "config", "tables", "figures", "summary"}
-    assert isinstance(res["text"], list) and all(isinstance(p, str) for p in res["text"])
-    by_csv = {t["csv"]: t for t in res["tables"]}
+    assert isinstance(res, studies.StudyResult)
+    assert isinstance(res.text, list) and all(isinstance(p, str) for p in res.text)
+    by_csv = {t.csv: t for t in (*res.tables, *res.csv_only)}
     for name, cols in expected.items():
-        t = report.as_table(by_csv[name])
-        assert tuple(t.columns) == cols
-    json.dumps(res["summary"])  # JSON-serialisable for report-summary.json
-    return by_csv
+        assert tuple(by_csv[name].columns) == cols
+        assert res.table(name.removesuffix(".csv")) is by_csv[name]
+    json.dumps(res.summary)  # JSON-serialisable for report-summary.json
+    return {name: {"rows": t.rows} for name, t in by_csv.items()}
 
 
 def render(res, tmp_path, name):
     doc = report.Document("T", tmp_path)
     doc.start_section(name)
-    report.render_study(doc, res, name)
+    report.render_study(doc, res)
     path = doc.save(tmp_path / f"{name}.pdf", lambda fig: None, {"Title": "T"})
     from pypdf import PdfReader
 
@@ -264,7 +264,7 @@ def test_horizon_study_structure_and_resume(tmp_path):
         assert r["median step [ms]"] > 0 and r["worst step [ms]"] >= r["median step [ms]"]
     assert rows["mpc"]["max lift rank"] >= 1 and rows["mpc"]["max SO(3) distance"] >= 0
     assert rows["ipopt"]["max lift rank"] is None  # no lift in the nonconvex MPC
-    assert res["summary"]["computed"] == 2 and res["summary"]["skipped"] == 0
+    assert res.summary["computed"] == 2 and res.summary["skipped"] == 0
     assert (
         tmp_path / "studies" / "horizon" / "runs" / "random-rigid-4__s0__mpc__H1.json"
     ).is_file()
@@ -277,8 +277,8 @@ def test_horizon_study_structure_and_resume(tmp_path):
     assert float(every[0]["first_step_s"]) > 0 and int(every[0]["steps"]) == 3
 
     again = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
-    assert again["summary"]["computed"] == 0 and again["summary"]["skipped"] == 2
-    assert again["tables"][1]["rows"] == tables["horizon_runs.csv"]["rows"]
+    assert again.summary["computed"] == 0 and again.summary["skipped"] == 2
+    assert again.table("horizon_runs").rows == tables["horizon_runs.csv"]["rows"]
 
     # a stored run computed by other library code is recomputed, never reused (regression: the
     # report now keeps its study runs beside the PDFs, so they outlive code changes)
@@ -288,12 +288,12 @@ def test_horizon_study_structure_and_resume(tmp_path):
     rec["spec"]["code"] = "0123456789abcdef"
     path.write_text(json.dumps(rec))
     third = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
-    assert third["summary"]["computed"] == 1 and third["summary"]["skipped"] == 1
+    assert third.summary["computed"] == 1 and third.summary["skipped"] == 1
     assert json.loads(path.read_text())["spec"]["code"] == studies.code_fingerprint()
 
     doc, text = render(res, tmp_path, "horizon")
-    assert doc.n_figures == 1 and doc.n_tables == 3  # settings, summary, runs
-    assert "Horizon study, one row per run" in text and "Figure 1: Horizon study" in text
+    assert doc.n_figures == 1 and doc.n_tables == 2  # settings, summary (runs: CSV only)
+    assert "Horizon study, per controller and H" in text and "Figure 1: Horizon study" in text
     assert (tmp_path / "horizon_runs.csv").is_file()
 
 
@@ -333,19 +333,20 @@ def test_monte_carlo_structure_and_resume(tmp_path):
     assert all(float(r["initial_sv2_ratio"]) < 0.1 for r in collinear)
     summary_rows = tables["monte_carlo_summary.csv"]["rows"]
     assert len(summary_rows) == 4 * 3  # methods x (2 classes + "all")
-    assert any("greedy" in p and "Not run" in p for p in res["text"])
-    assert any("globally optimal convergence is guaranteed" in p for p in res["text"])
-    rates = res["summary"]["success_rate"]
+    assert any("greedy" in p and "Not run" in p for p in res.text)
+    assert any("globally optimal convergence is guaranteed" in p for p in res.text)
+    rates = res.summary["success_rate"]
     assert set(rates) == {"mpc", "ipopt", "ipopt-ms3", "gradient"}
     assert all(0 <= v <= 1 for per in rates.values() for v in per.values())
-    assert res["summary"]["computed"] == 8
+    assert res.summary["computed"] == 8
 
     again = studies.monte_carlo(cfg, out_dir=tmp_path, **kw)
-    assert again["summary"]["computed"] == 0 and again["summary"]["skipped"] == 8
+    assert again.summary["computed"] == 0 and again.summary["skipped"] == 8
 
     doc, text = render(res, tmp_path, "mc")
     assert doc.n_figures == 3
-    assert "Monte Carlo, one row per run" in text and "Figure 3:" in text
+    assert "Monte Carlo, per method" in text and "Figure 3:" in text
+    assert (tmp_path / "monte_carlo_runs.csv").is_file()
 
 
 def test_partial_directory_recomputes_only_the_missing_run(tmp_path):
@@ -423,5 +424,5 @@ def test_horizon_findings_count_runs_that_raised():
         {**ok, "steps_to_1e-6": 40},
         {"controller": "mpc", "horizon": 1, "status": "error: ValueError: boom"},
     ]
-    text = " ".join(studies._horizon_findings(records, settings, ["mpc"]))
+    text = " ".join(studies.core._horizon_findings(records, settings, ["mpc"]))
     assert "H=1: 2/3 reached 1e-6 (1 raised) (median 35 steps)" in text

@@ -32,10 +32,8 @@ The performance page is :func:`trajopt.bench.section_performance`.
 
 from __future__ import annotations
 
-import csv
 import datetime
 import io
-import math
 import os
 import platform
 import subprocess
@@ -53,10 +51,11 @@ from matplotlib.figure import Figure, SubFigure
 from numpy.typing import NDArray
 
 import trajopt
-from trajopt.errors import InputError
-from trajopt.jsonio import atomic_write_text, write_json
+from trajopt.jsonio import write_json
 from trajopt.provenance import blas_threads
+from trajopt.studies.result import StudyResult
 from trajopt.sweep import SweepInterrupted
+from trajopt.tables import Table, as_table, cell_text, write_csv
 
 Array = NDArray[np.float64]
 
@@ -141,123 +140,7 @@ class ReportConfig:
         ]
 
 
-# ------------------------------------------------------------------------------------- formatting
-def _fmt(v: Any, spec: str | None = None) -> str:
-    """Display form of a table value: compact floats, yes/no, a dash for missing."""
-    if v is None:
-        return "-"
-    if isinstance(v, bool | np.bool_):
-        return "yes" if v else "no"
-    if isinstance(v, int | np.integer):
-        return str(int(v))
-    if isinstance(v, float | np.floating):
-        v = float(v)
-        if spec:
-            return format(v, spec)
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        if v == 0:
-            return "0"
-        if abs(v) < 1e-3 or abs(v) >= 1e5:
-            return f"{v:.2e}"
-        return f"{v:.4g}"
-    return str(v)
-
-
-def _raw(v: Any) -> Any:
-    """CSV form of a value: full precision, empty for missing."""
-    if v is None:
-        return ""
-    if isinstance(v, bool | np.bool_):
-        return str(bool(v)).lower()
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        return repr(float(v))
-    return v
-
-
-def write_csv(path: Path, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    """Write one CSV file (header + rows) atomically (:func:`trajopt.jsonio.atomic_write_text`)."""
-    buf = io.StringIO(newline="")
-    w = csv.writer(buf)
-    w.writerow(list(columns))
-    for row in rows:
-        w.writerow([_raw(v) for v in row])
-    return atomic_write_text(path, buf.getvalue())
-
-
-@dataclass
-class Table:
-    """A table set on the page with ``ax.table`` and, if ``csv`` is set, saved as a CSV file.
-
-    Attributes
-    ----------
-    title : shown as "Table N: title."
-    columns : header
-    rows : raw values (floats keep full precision in the CSV)
-    caption : text after the title
-    csv : file name of the CSV written beside the PDF (None: no CSV)
-    formats : per-column format spec for floats (e.g. ``".4f"``), None for the default
-    fontsize : point size of the cells
-    """
-
-    title: str
-    columns: Sequence[str]
-    rows: Sequence[Sequence[Any]]
-    caption: str = ""
-    csv: str | None = None
-    formats: Sequence[str | None] | None = None
-    fontsize: float = 8.0
-
-    def __post_init__(self) -> None:
-        for k, row in enumerate(self.rows):
-            if len(row) != len(self.columns):
-                raise InputError(
-                    f"table '{self.title}': row {k} has {len(row)} values for "
-                    f"{len(self.columns)} columns"
-                )
-
-    def cells(self) -> list[list[str]]:
-        fm = list(self.formats) if self.formats else [None] * len(self.columns)
-        return [[_fmt(v, f) for v, f in zip(row, fm, strict=True)] for row in self.rows]
-
-    def to_markdown(self) -> str:
-        """The table as Markdown: bold title, caption, then a pipe table of :meth:`cells` (for
-        notebooks; ``|`` inside a cell is escaped)."""
-
-        def row(cells: Sequence[str]) -> str:
-            return (
-                "| "
-                + " | ".join(" ".join(str(c).split()).replace("|", "\\|") for c in cells)
-                + " |"
-            )
-
-        title = self.title if self.title.endswith(".") else self.title + "."
-        head = f"**{title}** {self.caption}".rstrip()
-        body = [row(self.columns), "|" + "---|" * len(self.columns)]
-        body += [row(r) for r in self.cells()]
-        return head + "\n\n" + "\n".join(body)
-
-
-def as_table(obj: Any, default_title: str = "results") -> Table:
-    """A :class:`Table` from a Table, a mapping of its fields, or a pandas DataFrame."""
-    if isinstance(obj, Table):
-        return obj
-    if isinstance(obj, Mapping):
-        return Table(**{"title": default_title, **dict(obj)})
-    if hasattr(obj, "columns") and hasattr(obj, "itertuples"):  # pandas DataFrame
-        attrs = dict(getattr(obj, "attrs", {}) or {})
-        return Table(
-            title=str(attrs.get("title", default_title)),
-            columns=[str(c) for c in obj.columns],
-            rows=[list(r) for r in obj.itertuples(index=False)],
-            caption=str(attrs.get("caption", "")),
-            csv=attrs.get("csv"),
-        )
-    raise TypeError(f"cannot set {type(obj).__name__} as a table")
+_fmt = cell_text
 
 
 # ------------------------------------------------------------------------------ page layout engine
@@ -442,7 +325,7 @@ class Document:
         number = self.n_tables
         if table.csv:
             self.csv(table.csv, table.columns, table.rows)
-        fs = float(table.fontsize)
+        fs = 8.0 if len(table.columns) <= 6 else 6.5
         header = [str(c) for c in table.columns]
         body = table.cells()
         widths, fs = _column_widths([header, *body], TEXT_W, fs)
@@ -1278,7 +1161,6 @@ def controller_table(
         _controller_rows(items, scenario),
         caption="Steps to 1e-6: first step with bearing error below 1e-6 ('-': never).",
         csv=csv,
-        fontsize=7.0,
     )
 
 
@@ -1622,7 +1504,6 @@ def section_errata(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
             ["where", "paper prints", "we use", "why / check"],
             rows,
             csv="errata.csv",
-            fontsize=7.5,
         )
     )
     return {"rows": len(rows)}
@@ -1635,34 +1516,32 @@ def _get(result: Any, key: str, default: Any = None) -> Any:
     return getattr(result, key, default)
 
 
-def render_study(pdf: Document, result: Any, name: str) -> dict:
-    """Set a study's result (see the module docstring for the accepted form) on the pages."""
-    text = _get(result, "text")
-    if text:
-        pdf.paragraph(text)
-    config = _get(result, "config")
-    if config:
+def render_study(pdf: Document, result: StudyResult) -> dict:
+    """Set a study's :class:`~trajopt.studies.StudyResult` on the pages: findings, settings,
+    tables, figures, then the other paragraphs; the CSV-only tables are written beside the PDF."""
+    if result.findings:
+        pdf.paragraph(result.findings)
+    if result.config:
         pdf.table(
             Table(
-                f"Settings of the {name}",
+                f"Settings of the {result.title}",
                 ["setting", "value"],
                 [
                     [str(k), v if isinstance(v, int | float) else str(v)]
-                    for k, v in dict(config).items()
+                    for k, v in result.config.items()
                 ],
             )
         )
-    for k, t in enumerate(_get(result, "tables", None) or []):
-        pdf.table(as_table(t, f"{name} ({k + 1})"))
-    for k, f in enumerate(_get(result, "figures", None) or []):
-        obj, cap = f if isinstance(f, tuple) else (f, f"{name} ({k + 1})")
-        if isinstance(obj, Figure):
-            w, h = obj.get_size_inches()
-            pdf.figure(obj, cap)
-        else:
-            pdf.figure(obj, cap, height=4.5)
-    summary = _get(result, "summary", None) or {}
-    return dict(summary)
+    for t in result.tables:
+        pdf.table(t)
+    for f in result.figures:
+        pdf.figure(lambda fig, f=f: f.draw(fig), f.caption, height=4.5)
+    if result.text:
+        pdf.paragraph(result.text)
+    for t in result.csv_only:
+        if t.csv:
+            pdf.csv(t.csv, t.columns, t.rows)
+    return dict(result.summary)
 
 
 def _study_status(summary: dict) -> dict:
@@ -1678,7 +1557,7 @@ def section_horizon_study(pdf: Document, cfg: ReportConfig, out_dir: Path) -> di
 
     # run files beside the report (<out>/studies/horizon/runs): an interrupted report resumes
     result = studies.horizon_study(cfg, out_dir=out_dir)
-    return _study_status(render_study(pdf, result, "horizon study"))
+    return _study_status(render_study(pdf, result))
 
 
 def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:
@@ -1686,7 +1565,7 @@ def section_monte_carlo(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict
     from trajopt import studies
 
     result = studies.monte_carlo(cfg, out_dir=out_dir)
-    return _study_status(render_study(pdf, result, "Monte Carlo"))
+    return _study_status(render_study(pdf, result))
 
 
 def section_performance(pdf: Document, cfg: ReportConfig, out_dir: Path) -> dict:

@@ -59,6 +59,8 @@ from trajopt.jsonio import jsonable
 from trajopt.lie import exp_so3, random_rotation, rotation_angle
 from trajopt.provenance import code_fingerprint
 from trajopt.scenario import Scenario, named
+from trajopt.studies.result import FigureSpec, StudyResult
+from trajopt.tables import Table
 
 Array = NDArray[np.float64]
 
@@ -799,7 +801,7 @@ def _draw_horizon(records: list[dict[str, Any]], settings: HorizonSettings) -> C
     return draw
 
 
-def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
+def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -> StudyResult:
     """MPC horizon study (issue 5, item 2): ConvexMPC and IpoptMPC for each H of the grid on
     ``paper_rigid`` and random rigid scenarios (:class:`HorizonSettings`; ``overrides`` replace
     its fields, ``steps=N`` caps every run at N steps).
@@ -863,6 +865,7 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
     summary_rows = _horizon_summary(records, methods, settings.horizons)
     tables = [
         {
+            "key": "horizon_summary",
             "title": "Horizon study, per controller and H (medians over the scenarios)",
             "columns": list(HORIZON_SUMMARY_COLUMNS),
             "rows": summary_rows,
@@ -870,9 +873,9 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
             "step: the largest over the runs.",
             "csv": "horizon_summary.csv",
             "formats": list(HORIZON_SUMMARY_FORMATS),
-            "fontsize": 6.5,
         },
         {
+            "key": "horizon_runs",
             "title": "Horizon study, one row per run",
             "columns": list(HORIZON_RUN_COLUMNS),
             "rows": [_horizon_row(r) for r in records],
@@ -880,7 +883,6 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
             "within the cap.",
             "csv": "horizon_runs.csv",
             "formats": list(HORIZON_RUN_FORMATS),
-            "fontsize": 6.0,
         },
     ]
     figures = []
@@ -915,13 +917,7 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
         "step caps": settings.caps_text(),
         "parallel jobs": _jobs(cfg),
     }
-    return {
-        "text": text,
-        "config": config,
-        "tables": tables,
-        "figures": figures,
-        "summary": summary,
-    }
+    return _result("horizon", "MPC horizon study", text, config, tables, figures, summary)
 
 
 def _horizon_findings(
@@ -1285,7 +1281,7 @@ def _draw_error_curves(records, settings: MonteCarloSettings, labels: Sequence[s
     return draw
 
 
-def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
+def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -> StudyResult:
     """Monte Carlo of the convex MPC against IPOPT (issue 5, item 3).
 
     ``per_class`` initial conditions of each class of :data:`IC_CLASSES` (random, attitudes
@@ -1346,6 +1342,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
 
     tables: list[dict[str, Any]] = [
         {
+            "key": "monte_carlo_summary",
             "title": "Monte Carlo, per method and initial-condition class",
             "columns": list(MC_SUMMARY_COLUMNS),
             "rows": summary_rows,
@@ -1356,7 +1353,6 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
             "'optimal'. Median steps over the successful runs, other medians over all runs.",
             "csv": "monte_carlo_summary.csv",
             "formats": list(MC_SUMMARY_FORMATS),
-            "fontsize": 6.5,
         },
     ]
     dis_cols = ["class", "index"]
@@ -1364,17 +1360,18 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
         dis_cols += [f"{lab} final", f"{lab} end"]
     tables.append(
         {
+            "key": "monte_carlo_disagreements",
             "title": "Initial conditions on which the convex and the IPOPT controllers disagree",
             "columns": dis_cols,
             "rows": dis_rows,
             "caption": "Final bearing error of every method and the outcome of its run (see "
             "the previous table). An empty table means they never disagree.",
             "csv": "monte_carlo_disagreements.csv",
-            "fontsize": 6.0,
         }
     )
     tables.append(
         {
+            "key": "monte_carlo_runs",
             "title": "Monte Carlo, one row per run",
             "columns": list(MC_RUN_COLUMNS),
             "rows": [_mc_run_row(r) for r in records],
@@ -1382,7 +1379,6 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
             "of every step is in the run files (error_series).",
             "csv": "monte_carlo_runs.csv",
             "formats": list(MC_RUN_FORMATS),
-            "fontsize": 6.0,
         }
     )
     figures = []
@@ -1443,13 +1439,34 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
         "success: bearing error <": SUCCESS_TOL,
         "parallel jobs": _jobs(cfg),
     }
-    return {
-        "text": text,
-        "config": config,
-        "tables": tables,
-        "figures": figures,
-        "summary": summary,
-    }
+    return _result(
+        "monte_carlo",
+        "Monte Carlo: convex MPC against IPOPT",
+        text,
+        config,
+        tables,
+        figures,
+        summary,
+    )
+
+
+def _result(name, title, text, config, tables, figures, summary) -> StudyResult:
+    """The :class:`StudyResult` of a study: the per-run tables (``*_runs``) go to CSV only."""
+    shown = [Table(**t) for t in tables if not t["key"].endswith("_runs")]
+    raw = [Table(**t) for t in tables if t["key"].endswith("_runs")]
+    specs = [
+        FigureSpec(f"{name}_{k + 1}", draw, caption) for k, (draw, caption) in enumerate(figures)
+    ]
+    return StudyResult(
+        name=name,
+        title=title,
+        text=list(text),
+        config=dict(config),
+        tables=shown,
+        figures=specs,
+        csv_only=raw,
+        summary=dict(summary),
+    )
 
 
 def failure_upper_bound(failures: int, n: int, confidence: float = 0.95) -> float:
