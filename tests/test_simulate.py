@@ -314,3 +314,27 @@ def test_collision_guard_exact_hit_leaves_no_nan():
     _, d = relative_directions(tr.positions, s.edges)
     assert np.all(d > 0)
     assert math.isfinite(tr.total_cost)
+
+
+def test_local_rate_of_a_geometric_tail():
+    """Trajectory.local_rate is the ratio of successive errors inside the band, independent of
+    the transient before it (oracle: a geometric sequence built by hand)."""
+    errors = np.concatenate([[5.0, 2.0, 0.5], 1e-2 * 0.3 ** np.arange(20)])
+    n = len(errors)
+    tr = Trajectory(
+        scenario="s",
+        controller="c",
+        step=0.1,
+        edges=np.zeros((0, 2), dtype=int),
+        desired_bearings=np.zeros((0, 3)),
+        positions=np.zeros((n, 1, 3)),
+        rotations=np.broadcast_to(np.eye(3), (n, 1, 3, 3)).copy(),
+        v=np.zeros((n - 1, 1, 3)),
+        omega=np.zeros((n - 1, 1, 3)),
+        bearing_error=errors,
+        energy=np.zeros(n - 1),
+        solve_time=np.zeros(n - 1),
+        status=np.array(["optimal"] * (n - 1)),
+    )
+    assert tr.local_rate() == pytest.approx(0.3, rel=1e-12)
+    assert tr.local_rate(upper=1e-20) is None

@@ -148,6 +148,21 @@ class Trajectory:
         hit = np.nonzero(self.bearing_error < tol)[0]
         return int(hit[0]) if hit.size else None
 
+    def local_rate(self, upper: float = 1e-3, lower: float = 1e-9) -> float | None:
+        """Local convergence rate near the target: the median ratio ``phi(k+1) / phi(k)`` of
+        successive bearing errors over the steps with ``lower < phi(k+1) < upper`` (``None``
+        when no step is in that band).
+
+        A linearly convergent loop has a constant ratio there (0.5: the error halves every
+        step); it diagnoses what limits the tail, whatever the transient did.
+        """
+        e = np.asarray(self.bearing_error, dtype=float)
+        if e.size < 2:
+            return None
+        prev, nxt = e[:-1], e[1:]
+        band = (nxt > lower) & (nxt < upper) & (prev > 0)
+        return float(np.median(nxt[band] / prev[band])) if np.any(band) else None
+
     def save(self, path: str | Path) -> Path:
         """Write one ``.npz`` file: the arrays plus a JSON string ``meta`` for the rest."""
         path = Path(path)
