@@ -344,36 +344,6 @@ def test_closed_form_blocks_do_not_change_the_result(monkeypatch):
     assert one.rotation.shape == (7, 11, 3, 3) and one.eigenvalues.shape == (7, 11, 4)
 
 
-def test_agent_costs_and_optimal_attitudes_per_agent():
-    """agent_costs against a per-agent loop over the edges each agent measures (the slicing the
-    notebooks did by hand), and optimal_attitudes against SVD Procrustes per agent; an agent
-    that measures nothing gets C = 0. Batched over a leading axis of positions."""
-    from trajopt import formation, scenario
-
-    sc = scenario.paper_rigid(3)
-    C = attitude.agent_costs(sc.positions, sc.edges, sc.desired_bearings)
-    g, _ = formation.relative_directions(sc.positions, sc.edges)
-    for i in range(sc.n):
-        mine = sc.edges[:, 0] == i
-        np.testing.assert_allclose(
-            C[i], attitude.alignment_cost(g[mine], sc.desired_bearings[mine]), atol=1e-15
-        )
-    res = attitude.optimal_attitudes(sc.positions, sc.edges, sc.desired_bearings)
-    U, _, Vt = np.linalg.svd(C)
-    D = np.ones((sc.n, 3))
-    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
-    np.testing.assert_allclose(res.rotation, (U * D[:, None, :]) @ Vt, atol=1e-9)
-    P2 = np.stack([sc.positions, sc.positions + 1.0])  # translation changes nothing
-    np.testing.assert_allclose(
-        attitude.agent_costs(P2, sc.edges, sc.desired_bearings), np.stack([C, C]), atol=1e-12
-    )
-    paper = scenario.paper(0)  # agents 4 and 7 (indices 3, 6) measure nothing
-    Cp = attitude.agent_costs(paper.positions, paper.edges, paper.desired_bearings)
-    assert np.all(Cp[[3, 6]] == 0) and np.all(np.abs(Cp[0]) > 0)
-    with pytest.raises(InputError, match="desired_bearings"):
-        attitude.agent_costs(sc.positions, sc.edges, sc.desired_bearings[:-1])
-
-
 @pytest.mark.parametrize(
     "C",
     [

@@ -20,7 +20,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import InputError, recordable_error
-from trajopt.formation import as_edges, relative_directions
 from trajopt.lift import adjoint, basis, project
 
 Array = NDArray[np.float64]
@@ -393,40 +392,3 @@ def maximize_alignment(
         rank=np.where(ok, _rank(zw), 0),
         relaxed=project(Z),
     )
-
-
-def agent_costs(positions: ArrayLike, edges: ArrayLike, desired_bearings: ArrayLike) -> Array:
-    """The cost matrix of eq. (11)/(15) of every agent, positions held: ``C_i = sum_j g_ij
-    b*_ij^T`` over the edges ``(i, j)`` that agent ``i`` measures (zero for an agent that
-    measures nothing), ``g_ij`` from :func:`trajopt.formation.relative_directions`.
-
-    Parameters
-    ----------
-    positions : array_like, shape (..., n, 3)
-    edges : array_like, shape (m, 2)
-    desired_bearings : array_like, shape (m, 3)
-
-    Returns
-    -------
-    ndarray, shape (..., n, 3, 3)
-    """
-    g, _ = relative_directions(positions, edges)
-    e = as_edges(edges)
-    b = np.asarray(desired_bearings, dtype=float)
-    if b.shape != (len(e), 3):
-        raise InputError(f"desired_bearings must have shape ({len(e)}, 3), got {b.shape}")
-    per_edge = np.einsum("...ka,kb->...kab", g, b)  # (..., m, 3, 3)
-    n = np.shape(positions)[-2]
-    onehot = (e[:, 0][None, :] == np.arange(n)[:, None]).astype(float)  # (n, m)
-    return np.einsum("ik,...kab->...iab", onehot, per_edge)
-
-
-def optimal_attitudes(
-    positions: ArrayLike,
-    edges: ArrayLike,
-    desired_bearings: ArrayLike,
-    method: Literal["eig", "closed_form", "sdp"] = "eig",
-) -> AlignmentResult:
-    """Lemma 1 for every agent at once, positions held: the attitudes minimising the bearing
-    error (eq. (9)), ``maximize_alignment(agent_costs(...))``, with its certificates per agent."""
-    return maximize_alignment(agent_costs(positions, edges, desired_bearings), method=method)
