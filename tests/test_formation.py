@@ -364,3 +364,42 @@ def test_optimal_attitudes_minimise_the_bearing_error_over_attitudes():
         turn = Rotation.from_rotvec(0.05 * rng.standard_normal((s.n, 3))).as_matrix()
         other = fm.bearing_error(s.positions, res.rotation @ turn, s.edges, s.desired_bearings)
         assert other > best
+
+
+# ------------------------------------------------------------------------------ bad input
+EMPTY = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 2), dtype=int))
+CALLS = {
+    "bearings": lambda p, R, e: fm.bearings(p, R, e),
+    "relative_directions": lambda p, R, e: fm.relative_directions(p, e),
+    "bearing_error": lambda p, R, e: fm.bearing_error(p, R, e, np.zeros((len(e), 3))),
+    "rigidity_matrix": lambda p, R, e: fm.rigidity_matrix(p, R, e),
+    "rigidity_report": lambda p, R, e: fm.rigidity_report(p, R, e),
+    "trivial_motions": lambda p, R, e: fm.trivial_motions(p, R),
+    "agent_costs": lambda p, R, e: fm.agent_costs(p, e, np.zeros((len(e), 3))),
+    "sparse_rigidity": lambda p, R, e: fm.sparse_rigidity(p, R, e),
+}
+
+
+@pytest.mark.parametrize("fn", sorted(CALLS))
+def test_an_empty_configuration_is_refused_without_a_numpy_warning(fn):
+    """Regression: trivial_motions of zero agents raised numpy's "Mean of empty slice" warning
+    (seen in the fuzz test); every function now refuses zero agents with an InputError."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match=r"positions: a configuration needs at least one"):
+            CALLS[fn](*EMPTY)
+
+
+@pytest.mark.parametrize("fn", ["rigidity_report", "trivial_motions", "sparse_rigidity"])
+def test_rigidity_of_one_agent_is_refused(fn):
+    """6n - 7 trivial motions need two bodies: one agent gave "required -1" and 6 of 7 trivial
+    motion columns."""
+    p, R = np.zeros((1, 3)), np.eye(3)[None]
+    with pytest.raises(InputError, match=rf"^{fn} needs at least 2 agents"):
+        CALLS[fn](p, R, np.zeros((0, 2), dtype=int))
+
+
+def test_sparse_rigidity_refuses_a_graph_without_edges():
+    p, R = random_configuration(np.random.default_rng(0), 3)
+    with pytest.raises(InputError, match=r"sparse_rigidity needs at least one edge"):
+        fm.sparse_rigidity(p, R, np.zeros((0, 2), dtype=int))

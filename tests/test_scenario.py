@@ -96,10 +96,20 @@ INVALID = [
         "nan position",
         "positions",
         set_((1, 2), np.nan),
-        r"positions: non-finite value at index \(1, 2\)",
+        r"^positions: non-finite value at index \(1, 2\) \(agent 1\)$",
     ),
-    ("inf rotation", "rotations", set_((0, 1, 1), np.inf), r"rotations: non-finite"),
-    ("inf bearing", "desired_bearings", set_((2, 0), -np.inf), r"desired_bearings: non-finite"),
+    (
+        "inf rotation",
+        "rotations",
+        set_((2, 1, 1), np.inf),
+        r"^rotations: non-finite value at index \(2, 1, 1\) \(agent 2\)$",
+    ),
+    (
+        "inf bearing",
+        "desired_bearings",
+        set_((1, 0), -np.inf),
+        r"^desired_bearings: non-finite value at index \(1, 0\) \(edge \(1, 2\)\)$",
+    ),
     (
         "self-loop",
         "edges",
@@ -151,6 +161,26 @@ def test_invalid_item_is_named(what, key, change, pattern):
     with pytest.raises(sc.ScenarioError, match=pattern) as info:
         sc.Scenario(**kw)
     assert isinstance(info.value, ValueError)
+
+
+def test_non_finite_rows_name_their_agent_through_every_constructor(tmp_path: Path):
+    """Regression (review): a NaN position was refused as "positions: non-finite value at index
+    (1, 0)" without naming the agent, unlike every other per-agent message."""
+    kw = valid_kwargs()
+    kw["positions"][1, 0] = np.nan
+    pattern = r"positions: non-finite value at index \(1, 0\) \(agent 1\)$"
+    with pytest.raises(sc.ScenarioError, match="^" + pattern):
+        sc.Scenario(**kw)
+    d = sc.Scenario(**valid_kwargs()).to_dict()
+    d["positions"][1][0] = math.nan
+    path = tmp_path / "nan.toml"
+    path.write_text(sc.dumps_toml(d))
+    with pytest.raises(sc.ScenarioError, match=r"nan\.toml: " + pattern):
+        sc.load(path)
+    good = valid_kwargs()
+    dp = np.array([[0.0, 0.0, 0.0], [1.0, 0.2, 0.1], [0.3, 1.1, np.inf]])
+    with pytest.raises(sc.ScenarioError, match=r"^desired_positions: .* \(agent 2\)$"):
+        sc.from_configuration(good["edges"], dp, good["positions"], good["rotations"])
 
 
 @pytest.mark.parametrize(

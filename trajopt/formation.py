@@ -104,7 +104,17 @@ def _positions(positions: ArrayLike) -> Array:
     p = np.asarray(positions, dtype=float)
     if p.ndim < 2 or p.shape[-1] != 3:
         raise InputError(f"positions must have shape (..., n, 3), got {p.shape}")
+    if p.shape[-2] == 0:
+        raise InputError(f"positions: a configuration needs at least one agent, got {p.shape}")
     return p
+
+
+def _two_agents(p: Array, what: str) -> None:
+    """Refuse fewer than 2 agents: bearing rigidity (``6n - 7``) needs a pair."""
+    if p.shape[-2] < 2:
+        raise InputError(
+            f"{what} needs at least 2 agents (rigidity is rank 6n - 7), got {p.shape[-2]}"
+        )
 
 
 def _rotations(rotations: ArrayLike, p: Array) -> Array:
@@ -335,6 +345,7 @@ def trivial_motions(positions: ArrayLike, rotations: ArrayLike) -> Array:
     R = _rotations(rotations, p)
     if p.ndim != 2 or R.ndim != 3:
         raise InputError(f"trivial_motions takes one configuration, got positions {p.shape}")
+    _two_agents(p, "trivial_motions")
     n = p.shape[0]
     c = p.mean(axis=0)
     cols = []
@@ -408,6 +419,7 @@ def rigidity_report(
     ):
         raise InputError(f"rtol must be a number in [0, 1), got {rtol!r}")
     p, e = _graph(positions, edges)
+    _two_agents(p, "rigidity_report")
     n = p.shape[-2]
     B = rigidity_matrix(p, rotations, e)
     sv = np.linalg.svd(B, compute_uv=False) if B.size else np.zeros(0)
@@ -452,7 +464,10 @@ def sparse_rigidity(
     import scipy.sparse as sp
     from scipy.sparse.linalg import eigsh
 
-    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    positions, edges = _graph(positions, edges)
+    _two_agents(positions, "sparse_rigidity")
+    if not len(edges):
+        raise InputError("sparse_rigidity needs at least one edge")
     blocks = [
         sp.csr_matrix(rigidity_matrix(positions, rotations, edges[k : k + chunk]))
         for k in range(0, len(edges), chunk)

@@ -17,6 +17,7 @@ import json
 import math
 import tomllib
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,7 +76,14 @@ class UnrealisedBearingsWarning(UserWarning):
     then no controller brings the bearing error to zero); see :mod:`trajopt.realisation`."""
 
 
-def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
+def _array(
+    name: str,
+    value: Any,
+    shape: tuple[int | None, ...],
+    row: Callable[[int], str] | None = None,
+) -> Array:
+    """``value`` as a finite float array of ``shape`` (``None``: any length), else a
+    ScenarioError naming ``name`` and, through ``row``, the agent or edge of the bad row."""
     try:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: a 400-digit integer
@@ -85,9 +93,20 @@ def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> Array:
     ):
         raise ScenarioError(f"{name}: expected shape {_fmt(shape)}, got {a.shape}")
     if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        raise ScenarioError(f"{name}: non-finite value at index {tuple(int(x) for x in bad)}")
+        bad = tuple(int(x) for x in np.argwhere(~np.isfinite(a))[0])
+        where = f" ({row(bad[0])})" if row is not None else ""
+        raise ScenarioError(f"{name}: non-finite value at index {bad}{where}")
     return a
+
+
+def _agent(k: int) -> str:
+    """How an error names row ``k`` of a per-agent array."""
+    return f"agent {k}"
+
+
+def _edge_of(edges: NDArray[np.int_]) -> Callable[[int], str]:
+    """How an error names row ``k`` of a per-edge array."""
+    return lambda k: f"edge ({edges[k, 0]}, {edges[k, 1]})"
 
 
 def _fmt(shape: tuple[int | None, ...]) -> str:
@@ -260,17 +279,17 @@ class Scenario:
 
     def _validate(self) -> None:
         put = object.__setattr__
-        pos = _array("positions", self.positions, (None, 3))
+        pos = _array("positions", self.positions, (None, 3), row=_agent)
         n = pos.shape[0]
         if n < 2:
             raise ScenarioError(f"positions: a formation needs at least 2 agents, got {n}")
         put(self, "positions", pos)
-        rot = _array("rotations", self.rotations, (n, 3, 3))
+        rot = _array("rotations", self.rotations, (n, 3, 3), row=_agent)
         check_rotations("rotations", rot)
         put(self, "rotations", rot)
         e = check_edges(self.edges, n)
         put(self, "edges", e)
-        b = _array("desired_bearings", self.desired_bearings, (len(e), 3))
+        b = _array("desired_bearings", self.desired_bearings, (len(e), 3), row=_edge_of(e))
         norms = np.linalg.norm(b, axis=1)
         for (i, j), nb in zip(e, norms, strict=True):
             if abs(nb - 1.0) > UNIT_TOL:
@@ -311,11 +330,11 @@ class Scenario:
         if not isinstance(self.name, str):
             raise ScenarioError(f"name: expected a string, got {type(self.name).__name__}")
         if self.desired_positions is not None:
-            dp = _array("desired_positions", self.desired_positions, (n, 3))
+            dp = _array("desired_positions", self.desired_positions, (n, 3), row=_agent)
             check_separation("desired_positions", dp, e)
             put(self, "desired_positions", dp)
         if self.desired_rotations is not None:
-            dr = _array("desired_rotations", self.desired_rotations, (n, 3, 3))
+            dr = _array("desired_rotations", self.desired_rotations, (n, 3, 3), row=_agent)
             check_rotations("desired_rotations", dr)
             put(self, "desired_rotations", dr)
         target = self.target_configuration()
@@ -514,12 +533,12 @@ def from_dict(d: dict[str, Any], source: str = "scenario", _stacklevel: int = 2)
             )
         try:
             n = len(kwargs["positions"])
-            dp = _array("desired_positions", kwargs["desired_positions"], (n, 3))
+            dp = _array("desired_positions", kwargs["desired_positions"], (n, 3), row=_agent)
             dr = kwargs.get("desired_rotations")
             dr = (
                 np.broadcast_to(np.eye(3), (n, 3, 3))
                 if dr is None
-                else _array("desired_rotations", dr, (n, 3, 3))
+                else _array("desired_rotations", dr, (n, 3, 3), row=_agent)
             )
             check_rotations("desired_rotations", dr)
             e = check_edges(kwargs["edges"], n)
@@ -567,12 +586,12 @@ def from_configuration(
     :class:`NonRigidWarning` giving the rank and deficit. ``warn_rigidity=False`` skips that
     dense test (O(n^3): for large teams whose rigidity is known otherwise, :func:`sparse_rigid`).
     """
-    dp = _array("desired_positions", desired_positions, (None, 3))
+    dp = _array("desired_positions", desired_positions, (None, 3), row=_agent)
     n = dp.shape[0]
     dr = (
         np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         if desired_rotations is None
-        else _array("desired_rotations", desired_rotations, (n, 3, 3))
+        else _array("desired_rotations", desired_rotations, (n, 3, 3), row=_agent)
     )
     e = check_edges(edges, n)
     check_separation("desired_positions", dp, e)
