@@ -16,6 +16,7 @@ from trajopt import realisation as rz
 from trajopt import scenario as S
 from trajopt.errors import InputError
 from trajopt.lie import exp_so3, random_rotation
+from trajopt.scenario import core as scenario_core
 
 
 def direct_bearings(p: np.ndarray, R: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -120,7 +121,7 @@ def test_scenarios_search_a_realisation_only_without_a_desired_configuration(mon
     bad = {**kw, "desired_bearings": bad_b}
     with pytest.warns(S.UnrealisedBearingsWarning, match=r"no configuration producing the desired"):
         S.from_dict({k: np.asarray(v).tolist() for k, v in bad.items()})
-    monkeypatch.setattr(S, "REALISE_MAX_AGENTS", 2)
+    monkeypatch.setattr(scenario_core, "REALISE_MAX_AGENTS", 2)
     assert s.realisation() is None  # too many agents to search: not searched
     assert "too many to search" in s._rigidity_configuration()[2]
     with pytest.warns(S.UnrealisedBearingsWarning, match=r"not checked for realisability \(3"):

@@ -1,0 +1,218 @@
+"""Scenario validation: the limits, the error and warning types, and the checks that name the
+item at fault (``agent K``, ``edge (I, J)``, the key).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import InputError
+from trajopt.formation import as_edges, bearings, relative_directions
+
+Array = NDArray[np.float64]
+
+#: Tolerance on ``|R^T R - I|_F`` and ``|det R - 1|`` for a matrix to count as a rotation.
+SO3_TOL = 1e-6
+#: Tolerance on ``| |b| - 1 |`` for a desired bearing.
+UNIT_TOL = 1e-6
+#: Default input weights ``W1 = W2 = DEFAULT_WEIGHT * I`` (eq. (17)); the paper gives none. With
+#: ``eps = 0.1`` a weight of 1 makes a one-step law move by ``eps * gradient`` only (thousands of
+#: steps to converge); 0.01 balances one step's progress against its energy.
+DEFAULT_WEIGHT = 0.01
+
+
+class ScenarioError(InputError):
+    """Invalid scenario data; the message names the item at fault."""
+
+
+#: Largest step budget a scenario, a sweep or the simulator accepts (a run of that length stores
+#: ~10^9 numbers per agent).
+MAX_STEPS = 10**8
+#: Largest sampling step ``eps``: beyond it ``eps * v`` overflows long before the bounds matter
+#: (``step = 1e300`` ran into NaN positions and a matplotlib error).
+MAX_STEP = 1e6
+#: Largest MPC horizon (controllers, command line, sweeps): an NLP or conic program of 10^3
+#: stages is already minutes per step; 10^11 stages was a MemoryError, 10^6 an IPOPT build hang.
+MAX_HORIZON = 1000
+
+
+def check_horizon(horizon: object, what: str = "horizon") -> int:
+    """``horizon`` as an ``int`` in ``1..MAX_HORIZON`` (any integer type), else InputError
+    naming ``what``."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+        raise InputError(f"{what} must be an integer >= 1, got {horizon!r}")
+    if horizon > MAX_HORIZON:
+        raise InputError(f"{what} must be at most {MAX_HORIZON}, got {str(horizon)[:20]}")
+    return int(horizon)
+
+
+class NonRigidWarning(UserWarning):
+    """The desired formation is not infinitesimally bearing rigid: the target is not unique."""
+
+
+class UnrealisedBearingsWarning(UserWarning):
+    """No configuration producing the desired bearings was found (they may be inconsistent, and
+    then no controller brings the bearing error to zero); see :mod:`trajopt.realisation`."""
+
+
+def _array(
+    name: str,
+    value: Any,
+    shape: tuple[int | None, ...],
+    row: Callable[[int], str] | None = None,
+) -> Array:
+    """``value`` as a finite float array of ``shape`` (``None``: any length), else a
+    ScenarioError naming ``name`` and, through ``row``, the agent or edge of the bad row."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: a 400-digit integer
+        raise ScenarioError(f"{name}: expected numbers of shape {_fmt(shape)} ({exc})") from None
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
+    ):
+        raise ScenarioError(f"{name}: expected shape {_fmt(shape)}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = tuple(int(x) for x in np.argwhere(~np.isfinite(a))[0])
+        where = f" ({row(bad[0])})" if row is not None else ""
+        raise ScenarioError(f"{name}: non-finite value at index {bad}{where}")
+    return a
+
+
+def _agent(k: int) -> str:
+    """How an error names row ``k`` of a per-agent array."""
+    return f"agent {k}"
+
+
+def _edge_of(edges: NDArray[np.int_]) -> Callable[[int], str]:
+    """How an error names row ``k`` of a per-edge array."""
+    return lambda k: f"edge ({edges[k, 0]}, {edges[k, 1]})"
+
+
+def _fmt(shape: tuple[int | None, ...]) -> str:
+    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+
+
+def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
+    """Raise naming ``agent K`` when ``R[K]`` is not in SO(3) within ``tol``."""
+    for k, Rk in enumerate(R):
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
+            orth = float(np.linalg.norm(Rk.T @ Rk - np.eye(3)))
+            det = float(np.linalg.det(Rk))
+        if orth > tol or abs(det - 1.0) > tol:
+            kind = "a reflection" if det < 0 else "not a rotation"
+            raise ScenarioError(
+                f"{name}: agent {k} is {kind} (|R^T R - I| = {orth:.3g}, det = {det:.6g}; "
+                f"tolerance {tol:g})"
+            )
+
+
+#: Largest entry of a weight matrix, an overflow guard only: ``W = 1e308 I`` was accepted and
+#: the energy ``eps/2 v^T W v`` of eq. (17) became inf. The controllers degrade far below it:
+#: measured on a 3-agent scenario, ConvexMPC solves fine up to ``1e20 I`` and ends
+#: ``user_limit`` at ``1e40 I`` (recorded, never returned as optimal); BearingGradient is fine
+#: throughout.
+MAX_WEIGHT = 1e100
+
+
+def check_spd(name: str, W: Array) -> None:
+    """Raise unless ``W`` is symmetric positive definite with entries at most
+    :data:`MAX_WEIGHT` (tests on ``W / max|W|``, so the verdict does not depend on the units of
+    the weight)."""
+    scale = float(np.abs(W).max())
+    if scale == 0:
+        raise ScenarioError(f"{name}: weight matrix is not positive definite (W = 0)")
+    Wn = W / scale
+    asym = float(np.abs(Wn - Wn.T).max())
+    if asym > 1e-12:
+        raise ScenarioError(
+            f"{name}: weight matrix is not symmetric (max |W - W^T| / max |W| = {asym:.3g})"
+        )
+    eig = np.linalg.eigvalsh(0.5 * (Wn + Wn.T))
+    if eig[0] <= 0:
+        raise ScenarioError(
+            f"{name}: weight matrix is not positive definite (min eig {eig[0] * scale:.3g})"
+        )
+    if scale > MAX_WEIGHT:
+        raise ScenarioError(
+            f"{name}: weight matrix entries must be at most {MAX_WEIGHT:g} (got {scale:.3g}; "
+            "rescale the cost)"
+        )
+
+
+def check_edges(edges: Any, n: int) -> NDArray[np.int_]:
+    """Edges ``(m, 2)`` of agent indices in ``0..n-1``; no self-loops, no duplicates."""
+    try:
+        e = as_edges(edges)
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"edges: {exc}") from None
+    seen: set[tuple[int, int]] = set()
+    for i, j in e.tolist():
+        for a in (i, j):
+            if a < 0 or a >= n:
+                raise ScenarioError(f"edge ({i}, {j}): agent {a} out of range 0..{n - 1}")
+        if i == j:
+            raise ScenarioError(f"edge ({i}, {j}): self-loop")
+        if (i, j) in seen:
+            raise ScenarioError(f"edge ({i}, {j}): duplicate")
+        seen.add((i, j))
+    if len(e) == 0:
+        raise ScenarioError("edges: a scenario needs at least one edge")
+    return e
+
+
+#: Relative tolerance of the coincidence test: two agents closer than ``COINCIDENT_RTOL *
+#: max|p|`` are at one point to within the rounding of the coordinates (relative, so a formation
+#: validates or not independently of its scale).
+COINCIDENT_RTOL = 1e-9
+#: Edge lengths must lie in this range: squares of shorter or longer ones underflow or overflow
+#: in ``|p_i - p_j| = sqrt(sum d^2)``.
+LENGTH_RANGE = (1e-150, 1e150)
+
+
+def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> None:
+    """Raise naming the edge whose two agents coincide (no bearing is defined) or whose length
+    is outside :data:`LENGTH_RANGE`."""
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
+        _, dist = relative_directions(positions, edges)
+    scale = float(np.abs(positions).max())
+    lo, hi = LENGTH_RANGE
+    for (i, j), d in zip(edges.tolist(), dist, strict=True):
+        if not (d > COINCIDENT_RTOL * scale and d >= lo):
+            raise ScenarioError(f"{name}: edge ({i}, {j}) joins coincident agents {i} and {j}")
+        if not d <= hi:
+            raise ScenarioError(
+                f"{name}: edge ({i}, {j}) has length {d:.3g}, beyond {hi:g} (overflows)"
+            )
+
+
+def check_distinct(name: str, positions: Array) -> None:
+    """Raise naming two agents at one point even when no edge joins them: two bodies cannot
+    share a point, and controllers that keep every pair apart (ConvexMPC) need a direction."""
+    n = len(positions)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(positions[i] - positions[j], axis=-1)
+    tol = max(COINCIDENT_RTOL * float(np.abs(positions).max()), LENGTH_RANGE[0])
+    bad = np.nonzero(~(d > tol))[0]
+    if bad.size:
+        a, b = int(i[bad[0]]), int(j[bad[0]])
+        raise ScenarioError(f"{name}: agents {a} and {b} coincide (distance {d[bad[0]]:.3g})")
+
+
+def check_consistent_target(
+    bearings_: Array, positions: Array, rotations: Array, edges: NDArray[np.int_]
+) -> None:
+    """Raise naming the first edge whose desired bearing is not the bearing of the desired
+    configuration (eq. (2)), beyond :data:`UNIT_TOL`."""
+    b = bearings(positions, rotations, edges)
+    err = np.linalg.norm(b - bearings_, axis=1)
+    bad = np.nonzero(~(err <= UNIT_TOL))[0]
+    if bad.size:
+        i, j = edges[bad[0]].tolist()
+        raise ScenarioError(
+            f"desired_bearings: edge ({i}, {j}) differs from the bearing of desired_positions "
+            f"by {err[bad[0]]:.3g} (tolerance {UNIT_TOL:g})"
+        )
