@@ -308,64 +308,6 @@ def test_rigidity_report_tolerance_is_relative(scale, target):
     assert scaled.tol == pytest.approx(1e-9 * scaled.singular_values[0], rel=1e-12)
 
 
-# ------------------------------------------------------------------------------ Lemma 1 per agent
-def procrustes(C: np.ndarray) -> np.ndarray:
-    """argmax over SO(3) of <C, R>: ``U diag(1, 1, det(U V^T)) V^T`` for ``C = U S V^T``."""
-    U, _, Vt = np.linalg.svd(C)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
-def test_agent_costs_sum_the_edges_each_agent_measures():
-    """Oracle: a loop over the edges, ``C_i += g_ij b*_ij^T`` with ``g_ij`` written out; an
-    agent that measures nothing gets C = 0; batched over a leading axis of positions, where a
-    translation changes nothing."""
-    s = sc.paper_rigid(3)
-    C = fm.agent_costs(s.positions, s.edges, s.desired_bearings)
-    ref = np.zeros((s.n, 3, 3))
-    for (i, j), b in zip(s.edges, s.desired_bearings, strict=True):
-        d = s.positions[i] - s.positions[j]
-        ref[i] += np.outer(d / np.sqrt(d @ d), b)
-    np.testing.assert_allclose(C, ref, rtol=0, atol=1e-15)
-    P2 = np.stack([s.positions, s.positions + 1.0])
-    np.testing.assert_allclose(
-        fm.agent_costs(P2, s.edges, s.desired_bearings), np.stack([C, C]), atol=1e-12
-    )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", sc.NonRigidWarning)
-        paper = sc.paper(0)  # agents 4 and 7 (indices 3, 6) measure nothing
-    Cp = fm.agent_costs(paper.positions, paper.edges, paper.desired_bearings)
-    assert np.all(Cp[[3, 6]] == 0) and np.all(np.abs(Cp[0]) > 0)
-
-
-def test_agent_costs_refuse_bearings_of_the_wrong_shape():
-    s = sc.paper_rigid(3)
-    with pytest.raises(InputError, match=r"desired_bearings must have shape \(20, 3\)"):
-        fm.agent_costs(s.positions, s.edges, s.desired_bearings[:-1])
-
-
-@pytest.mark.parametrize("method", ["eig", "closed_form", "sdp"])
-def test_optimal_attitudes_are_the_procrustes_rotation_of_every_agent(method):
-    s = sc.paper_rigid(3)
-    C = fm.agent_costs(s.positions, s.edges, s.desired_bearings)
-    res = fm.optimal_attitudes(s.positions, s.edges, s.desired_bearings, method=method)
-    ref = np.stack([procrustes(Ci) for Ci in C])
-    np.testing.assert_allclose(res.rotation, ref, rtol=0, atol=1e-6 if method == "sdp" else 1e-9)
-    assert res.unique.all() and res.rotation.shape == (s.n, 3, 3)
-
-
-def test_optimal_attitudes_minimise_the_bearing_error_over_attitudes():
-    """With the positions held, no other attitudes give a smaller bearing error (eq. (9)):
-    random perturbations of the optimum only increase it."""
-    s = sc.paper_rigid(5)
-    res = fm.optimal_attitudes(s.positions, s.edges, s.desired_bearings)
-    best = fm.bearing_error(s.positions, res.rotation, s.edges, s.desired_bearings)
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        turn = Rotation.from_rotvec(0.05 * rng.standard_normal((s.n, 3))).as_matrix()
-        other = fm.bearing_error(s.positions, res.rotation @ turn, s.edges, s.desired_bearings)
-        assert other > best
-
-
 # ------------------------------------------------------------------------------ bad input
 EMPTY = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 2), dtype=int))
 CALLS = {
@@ -375,7 +317,6 @@ CALLS = {
     "rigidity_matrix": lambda p, R, e: fm.rigidity_matrix(p, R, e),
     "rigidity_report": lambda p, R, e: fm.rigidity_report(p, R, e),
     "trivial_motions": lambda p, R, e: fm.trivial_motions(p, R),
-    "agent_costs": lambda p, R, e: fm.agent_costs(p, e, np.zeros((len(e), 3))),
     "sparse_rigidity": lambda p, R, e: fm.sparse_rigidity(p, R, e),
 }
 

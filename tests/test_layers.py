@@ -1,10 +1,10 @@
 """The lower layers of trajopt import only downward (the developer guide's layering).
 
 The stack, bottom up: utilities (errors, jsonio, provenance, tables), the math core (lie, lift,
-attitude: no notion of agents or formations), the model (formation, realisation, scenario) and
-the plant (simulate). Each module may import only the modules listed before it. Two oracles: the
-import statements parsed from the source (every one, including those inside functions), and the
-modules a fresh interpreter has loaded after importing the math core.
+attitude: no notion of agents or formations), the model (formation, alignment, realisation,
+scenario) and the plant (simulate). Each module may import only the modules listed before it.
+Two oracles: the import statements parsed from the source (every one, including those inside
+functions), and the modules a fresh interpreter has loaded after importing the math core.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent / "trajopt"
 #: Bottom-up order; a module may import only modules before it (utilities may be used anywhere).
 UTILITIES = ("trajopt.errors", "trajopt.jsonio", "trajopt.provenance", "trajopt.tables")
 MATH = ("trajopt.lie", "trajopt.lift", "trajopt.attitude")
-MODEL = ("trajopt.formation", "trajopt.realisation", "trajopt.scenario")
+MODEL = ("trajopt.formation", "trajopt.alignment", "trajopt.realisation", "trajopt.scenario")
 PLANT = ("trajopt.simulate",)
 STACK = UTILITIES + MATH + MODEL + PLANT
 

@@ -14,7 +14,7 @@ a realisation by alternating the two convex subproblems the bearings pose:
   edges point the measured way on average): ``p = m L^+ c / (c^T L^+ c)``,
   ``c = sum_ij a kron g*_ij``;
 * positions held, the rotations: Lemma 1 for every agent
-  (:func:`trajopt.formation.optimal_attitudes`), which minimises the bearing error over ``R``.
+  (:func:`trajopt.alignment.optimal_attitudes`), which minimises the bearing error over ``R``.
 
 The two subproblems minimise different costs (a length-weighted projection error and the
 normalised bearing error), so the alternation is not a descent method: it is a short warm start
@@ -35,14 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from trajopt.alignment import optimal_attitudes
 from trajopt.errors import InputError
-from trajopt.formation import (
-    as_edges,
-    bearings,
-    check_edge_indices,
-    optimal_attitudes,
-    rigidity_matrix,
-)
+from trajopt.formation import as_edges, bearings, check_edge_indices, rigidity_matrix
 from trajopt.lie import exp_so3, random_rotation
 
 Array = np.ndarray
