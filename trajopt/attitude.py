@@ -48,6 +48,18 @@ class AlignmentResult:
     dual : (...,) for ``sdp``, the multiplier of ``tr Z = 1`` (equals the optimal value); NaN else.
     rank : (...,) numerical rank of Z (eigenvalues above ``RANK_TOL`` times the largest).
     relaxed : (..., 3, 3) ``A(Z)`` itself; equals ``rotation`` when Z has rank one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.attitude import maximize_alignment
+    >>> res = maximize_alignment(np.diag([3.0, 2.0, 1.0]))
+    >>> res.rotation
+    array([[1., 0., 0.],
+           [0., 1., 0.],
+           [0., 0., 1.]])
+    >>> float(res.value), bool(res.unique), str(res.status)
+    (6.0, True, 'optimal')
     """
 
     rotation: Array
@@ -78,6 +90,28 @@ def alignment_cost(pbar: ArrayLike, bstar: ArrayLike) -> Array:
     Returns
     -------
     ndarray, shape (..., 3, 3)
+
+    Raises
+    ------
+    InputError
+        If the shapes differ or are not (..., k, 3).
+
+    Examples
+    --------
+    An agent sees the world's x and y axes as its own y and -x: it is turned by -90 degrees
+    about z, and Lemma 1 finds that attitude from the cost matrix:
+
+    >>> import numpy as np
+    >>> from trajopt.attitude import alignment_cost, maximize_alignment
+    >>> C = alignment_cost([[1.0, 0, 0], [0, 1, 0]], [[0.0, 1, 0], [-1, 0, 0]])
+    >>> C
+    array([[ 0.,  1.,  0.],
+           [-1.,  0.,  0.],
+           [ 0.,  0.,  0.]])
+    >>> np.round(maximize_alignment(C).rotation, 12) + 0.0
+    array([[ 0.,  1.,  0.],
+           [-1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
     """
     pbar = np.asarray(pbar, dtype=float)
     bstar = np.asarray(bstar, dtype=float)
@@ -94,7 +128,7 @@ def _rank(eigs: Array) -> NDArray[np.int_]:
 
 
 #: Matrices per block of the closed-form path: small enough that its temporaries stay in cache
-#: (measured on 10^6 matrices: 1.28e6 solves/s with 2^15, 0.88e6 with 2^18).
+#: (``docs/formulation.md`` section 3).
 _CHUNK = 1 << 15
 
 
@@ -134,8 +168,8 @@ def _solve_sdp(C: Array) -> tuple[Array, str, float]:
     """One solve of eq. (16); a solver failure is the matrix's status ``"solver_error"``, never an
     exception (cvxpy's SolverError, e.g. at |C| ~ 1e150, or a Rust panic inside Clarabel, e.g.
     its PSD step length on subnormal data). After a failure the compiled problem is dropped:
-    cvxpy would otherwise re-use the failed Clarabel solver, which panicked on every later solve
-    in the same process (regression: it broke the report after a fuzz test)."""
+    cvxpy would otherwise re-use the failed Clarabel solver, which then panics on every later
+    solve in the same process."""
     prob, M, Z, trace = _sdp_problem()
     M.value = adjoint(C)
     try:
@@ -155,8 +189,8 @@ def eigh_4x4_top(M: Array, iters: int = 10) -> tuple[Array, Array]:
     """Eigenvalues and the top unit eigenvector of symmetric 4 x 4 matrices, in closed form.
 
     Closed form, vectorised over leading axes, entries stored as 16 contiguous rows (the
-    ``"closed_form"`` method of :func:`maximize_alignment`, about twice as fast as numpy's batched
-    ``eigh``). Davenport's q-method solved as in QUEST (Shuster and Oh, J. Guidance Control 1981):
+    ``"closed_form"`` method of :func:`maximize_alignment`; no LAPACK call per matrix).
+    Davenport's q-method solved as in QUEST (Shuster and Oh, J. Guidance Control 1981):
     Newton's method on the characteristic polynomial ``p(l) = det(l I - A)`` of the traceless
     part ``A``, from the upper bound ``sqrt(3/4 |A|_F^2)`` (all roots real, so the iterates
     decrease monotonically to the largest root); the eigenvector is the column of
@@ -166,9 +200,32 @@ def eigh_4x4_top(M: Array, iters: int = 10) -> tuple[Array, Array]:
     whose adjugate nearly vanishes (a repeated top eigenvalue) are handed to
     ``numpy.linalg.eigh``.
 
+    Parameters
+    ----------
+    M : array_like, shape (..., 4, 4)
+        Symmetric matrices (the symmetric part is used).
+    iters : int
+        Newton steps before a matrix is handed to ``eigh``.
+
     Returns
     -------
-    w (..., 4) ascending eigenvalues, eta (..., 4) unit eigenvector of ``w[..., -1]``
+    w : ndarray, shape (..., 4)
+        Ascending eigenvalues.
+    eta : ndarray, shape (..., 4)
+        Unit eigenvector of ``w[..., -1]`` (its sign is arbitrary).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.attitude import eigh_4x4_top
+    >>> G = np.random.default_rng(0).normal(size=(1000, 4, 4))
+    >>> M = G + np.swapaxes(G, 1, 2)
+    >>> w, eta = eigh_4x4_top(M)
+    >>> bool(np.allclose(w, np.linalg.eigvalsh(M), atol=1e-10))
+    True
+    >>> residual = np.einsum("nij,nj->ni", M, eta) - w[:, -1:] * eta
+    >>> bool(np.abs(residual).max() < 1e-10)
+    True
     """
     M = np.asarray(M, dtype=float)
     lead = M.shape[:-2]
@@ -311,7 +368,7 @@ def maximize_alignment(
     method : {"eig", "closed_form", "sdp"}
         ``"eig"``: top eigenvector of ``A^dagger(C)`` (Lemma 1), vectorised over leading axes,
         numpy's batched ``eigh``. ``"closed_form"``: the same by :func:`eigh_4x4_top` (QUEST's
-        Newton iteration on the characteristic polynomial), about twice as fast on large batches;
+        Newton iteration on the characteristic polynomial), for large batches;
         the top eigenvalue (the value) agrees with ``eig`` to ~1e-14 and rotations to ~1e-9
         where the optimum is unique (repeated top eigenvalues are handed to ``eigh``); the lower
         three eigenvalues, and so the eigengap, to ~1e-7 when two of them coincide (e.g. ``C``
@@ -324,6 +381,39 @@ def maximize_alignment(
     Returns
     -------
     AlignmentResult
+
+    Raises
+    ------
+    InputError
+        If ``C`` is not real, finite and of shape (..., 3, 3), is too large for
+        ``A^dagger(C)``, or ``method`` or ``unique_tol`` is unknown or invalid.
+
+    Examples
+    --------
+    Lemma 1: the top eigenvector of ``A^dagger(C)`` gives the Procrustes rotation, and the SDP
+    of eq. (16) has the same optimum, at a rank-one lift:
+
+    >>> import numpy as np
+    >>> from trajopt.attitude import maximize_alignment
+    >>> from trajopt.lie import project_to_so3
+    >>> from trajopt.lift import adjoint
+    >>> C = np.random.default_rng(1).normal(size=(3, 3))
+    >>> res = maximize_alignment(C)
+    >>> bool(np.allclose(res.rotation, project_to_so3(C), atol=1e-12))
+    True
+    >>> lam_max = np.linalg.eigvalsh(adjoint(C))[-1]
+    >>> bool(np.isclose(res.value, lam_max)), bool(np.isclose(np.sum(C * res.rotation), lam_max))
+    (True, True)
+    >>> sdp = maximize_alignment(C, method="sdp")
+    >>> str(sdp.status), int(sdp.rank), bool(abs(sdp.value - res.value) < 1e-6)
+    ('optimal', 1, True)
+
+    The Corollary: for ``C = -I`` the top eigenvalue is triple, and every rotation by pi is
+    optimal:
+
+    >>> deg = maximize_alignment(-np.eye(3))
+    >>> deg.eigenvalues, bool(deg.unique)
+    (array([-3.,  1.,  1.,  1.]), False)
     """
     if method not in ("eig", "closed_form", "sdp"):
         raise InputError(f"unknown method {method!r}; use 'eig', 'closed_form' or 'sdp'")
@@ -392,3 +482,13 @@ def maximize_alignment(
         rank=np.where(ok, _rank(zw), 0),
         relaxed=project(Z),
     )
+
+
+__all__ = [
+    "RANK_TOL",
+    "UNIQUE_TOL",
+    "AlignmentResult",
+    "alignment_cost",
+    "eigh_4x4_top",
+    "maximize_alignment",
+]

@@ -31,6 +31,8 @@ from trajopt.errors import InputError
 
 Array = NDArray[np.float64]
 
+#: The 2 x 2 building blocks of eq. (26): ``sigma_0 = I``, ``sigma_1 = diag(1, -1)`` and
+#: ``sigma_2 = [[0, -1], [1, 0]]``.
 SIGMA0 = np.eye(2)
 SIGMA1 = np.diag([1.0, -1.0])
 SIGMA2 = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -64,13 +66,41 @@ def _basis(n: int) -> Array:
 def basis(n: int = 3) -> Array:
     """The paper's ``A_ij`` (eq. (26)) for SO(n), built exactly as printed (cached, read-only).
 
+    ``A_ij = -P_e^T lambda_i rho_j P_e`` from Kronecker products of :data:`SIGMA0`,
+    :data:`SIGMA1`, :data:`SIGMA2`. Every ``A_ij`` is symmetric and traceless, and the basis is
+    orthogonal: ``<A_ij, A_kl> = 2^(n-1) delta_ik delta_jl`` for n >= 3.
+
     Parameters
     ----------
-    n : int, >= 2
+    n : int, 2 <= n <= MAX_N
 
     Returns
     -------
-    ndarray, shape (n, n, m, m) with ``m = 2**(n-1)``; ``basis(n)[i, j]`` is ``A_{i+1, j+1}``.
+    ndarray, shape (n, n, m, m) with ``m = 2**(n-1)``
+        ``basis(n)[i, j]`` is ``A_{i+1, j+1}``.
+
+    Raises
+    ------
+    InputError
+        If ``n`` is not an integer in ``2..MAX_N``.
+
+    Examples
+    --------
+    For SO(3) the matrices are 4 x 4 (the paper's ``S^(2^(n-2))`` is a typo):
+
+    >>> import numpy as np
+    >>> from trajopt.lift import basis
+    >>> A = basis(3)
+    >>> A.shape
+    (3, 3, 4, 4)
+    >>> A[0, 0]
+    array([[ 1.,  0.,  0.,  0.],
+           [ 0., -1.,  0.,  0.],
+           [ 0.,  0., -1.,  0.],
+           [ 0.,  0.,  0.,  1.]])
+    >>> gram = np.einsum("ijab,klab->ijkl", A, A).reshape(9, 9)
+    >>> bool(np.array_equal(gram, 4 * np.eye(9)))
+    True
     """
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
         raise InputError(f"basis(n) needs an integer n >= 2, got {n!r}")
@@ -91,6 +121,8 @@ def _n_from_lift_size(m: int) -> int:
 def project(Z: ArrayLike) -> Array:
     """``A(Z)``: the n x n matrix with entries ``<A_ij, Z>`` (eq. (5-62)); n is read off Z's size.
 
+    ``A`` maps the spectrahedron ``{Z >= 0, tr Z = 1}`` onto conv(SO(n)) (eqs. (27)-(28)).
+
     Parameters
     ----------
     Z : array_like, shape (..., m, m), ``m = 2^(n-1)``
@@ -98,6 +130,28 @@ def project(Z: ArrayLike) -> Array:
     Returns
     -------
     ndarray, shape (..., n, n)
+
+    Raises
+    ------
+    InputError
+        If ``Z`` is not square of size ``2^(n-1)``, ``n >= 2``.
+
+    Examples
+    --------
+    The paper's printed optimal lift ``Z*_1`` (Section V) maps to its printed ``R*_1`` to the
+    rounding of the printed digits:
+
+    >>> import numpy as np
+    >>> from trajopt.lift import project
+    >>> Z1 = np.array([[0.7011, 0.1899, -0.3764, 0.1783],
+    ...                [0.1899, 0.0515, -0.1020, 0.0483],
+    ...                [-0.3764, -0.1020, 0.2021, -0.0957],
+    ...                [0.1783, 0.0483, -0.0957, 0.0453]])
+    >>> R1 = np.array([[0.4930, 0.6562, -0.5713],
+    ...                [-0.8494, 0.5052, -0.1526],
+    ...                [0.1885, 0.5605, 0.8064]])
+    >>> bool(np.abs(project(Z1) - R1).max() <= 2.0001e-4)
+    True
     """
     Z = np.asarray(Z, dtype=float)
     if Z.ndim < 2 or Z.shape[-1] != Z.shape[-2]:
@@ -117,7 +171,26 @@ def adjoint(Y: ArrayLike) -> Array:
 
     Returns
     -------
-    ndarray, shape (..., m, m), symmetric, traceless
+    ndarray, shape (..., m, m)
+        Symmetric and traceless, so ``Z + A^dagger(Y)`` keeps the trace of ``Z``.
+
+    Raises
+    ------
+    InputError
+        If ``Y`` is not square with ``n >= 2``.
+
+    Examples
+    --------
+    ``<A(Z), Y> = <Z, A^dagger(Y)>``, and ``A(A^dagger(Y)) = 4 Y`` for SO(3):
+
+    >>> import numpy as np
+    >>> from trajopt.lift import adjoint, project
+    >>> rng = np.random.default_rng(0)
+    >>> Y, Z = rng.normal(size=(3, 3)), rng.normal(size=(4, 4))
+    >>> bool(np.isclose(np.sum(project(Z) * Y), np.sum(Z * adjoint(Y))))
+    True
+    >>> bool(np.allclose(project(adjoint(Y)), 4 * Y))
+    True
     """
     Y = np.asarray(Y, dtype=float)
     if Y.ndim < 2 or Y.shape[-1] != Y.shape[-2] or Y.shape[-1] < 2:
@@ -143,6 +216,25 @@ def lift_of(X: ArrayLike) -> Array:
     Returns
     -------
     ndarray, shape (..., 4, 4)
+        Symmetric with trace one; positive semidefinite iff ``X`` is in conv(SO(3)).
+
+    Raises
+    ------
+    InputError
+        If ``X`` is not 3 x 3.
+
+    Examples
+    --------
+    ``A(L(X)) = X`` for every X, and the lift of a rotation is rank one:
+
+    >>> import numpy as np
+    >>> from trajopt.lie import exp_so3
+    >>> from trajopt.lift import lift_of, project
+    >>> X = np.random.default_rng(0).normal(size=(3, 3))
+    >>> bool(np.allclose(project(lift_of(X)), X))
+    True
+    >>> int(np.linalg.matrix_rank(lift_of(exp_so3([0.1, 0.2, 0.3])), tol=1e-12))
+    1
     """
     X = np.asarray(X, dtype=float)
     if X.shape[-2:] != (3, 3):
@@ -151,20 +243,87 @@ def lift_of(X: ArrayLike) -> Array:
 
 
 def conv_so3_margin(X: ArrayLike) -> Array:
-    """``lambda_min(L(X))``: >= 0 iff ``X`` is in conv(SO(3)); its size says how deep inside."""
+    """``lambda_min(L(X))``: >= 0 iff ``X`` is in conv(SO(3)); its size says how deep inside.
+
+    0 on SO(3) (the boundary's extreme points), 1/4 at the centre ``X = 0``, negative outside.
+
+    Parameters
+    ----------
+    X : array_like, shape (..., 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (...)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.lift import conv_so3_margin
+    >>> float(conv_so3_margin(np.zeros((3, 3)))), float(conv_so3_margin(np.diag([1.0, 1, -1])))
+    (0.25, -0.5)
+    """
     return np.linalg.eigvalsh(lift_of(X))[..., 0]
 
 
 def in_conv_so3(X: ArrayLike, tol: float = 1e-9) -> NDArray[np.bool_]:
-    """Membership in conv(SO(3)): ``L(X) >= -tol I`` (Saunderson et al. 2015, Thm 1.3)."""
+    """Membership in conv(SO(3)): ``L(X) >= -tol I`` (Saunderson et al. 2015, Thm 1.3).
+
+    Parameters
+    ----------
+    X : array_like, shape (..., 3, 3)
+    tol : float
+        Slack on the smallest eigenvalue of the lift (rotations sit at 0, up to rounding).
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+
+    Examples
+    --------
+    The midpoint of two rotations is inside; a rotation scaled by 1.05 is not:
+
+    >>> import numpy as np
+    >>> from trajopt.lie import exp_so3
+    >>> from trajopt.lift import in_conv_so3
+    >>> R1, R2 = exp_so3([0.0, 0.0, 1.0]), exp_so3([0.5, 0.0, 0.0])
+    >>> bool(in_conv_so3(0.5 * (R1 + R2))), bool(in_conv_so3(1.05 * R1))
+    (True, False)
+    """
     return conv_so3_margin(X) >= -tol
 
 
 def in_conv_son(X: ArrayLike, tol: float = 1e-6) -> bool:
     """Membership in conv(SO(n)) for any n >= 2 by a small SDP (cvxpy + Clarabel).
 
-    Solves ``min |A(Z) - X|_F`` over ``Z >= 0, tr Z = 1``; X is a member iff the residual is at
-    most ``tol``. For n = 3 prefer :func:`in_conv_so3`, which needs only an eigenvalue.
+    Solves ``min |A(Z) - X|_F`` over ``Z >= 0, tr Z = 1`` (eqs. (27)-(28)); X is a member iff
+    the residual is at most ``tol``. For n = 3 prefer :func:`in_conv_so3`, which needs only an
+    eigenvalue.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, n)
+    tol : float
+        Largest residual counted as membership (the solver's accuracy, not zero).
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    InputError
+        If ``X`` is not one square matrix with ``n >= 2``.
+    RuntimeError
+        If the SDP is not solved.
+
+    Examples
+    --------
+    In SO(4), ``-I`` is a rotation and ``diag(1, 1, 1, -1)`` a reflection, outside the hull:
+
+    >>> import numpy as np
+    >>> from trajopt.lift import in_conv_son
+    >>> in_conv_son(-np.eye(4)), in_conv_son(np.diag([1.0, 1.0, 1.0, -1.0]))
+    (True, False)
     """
     import cvxpy as cp
 
@@ -191,11 +350,32 @@ def rotation_from_unit_vector(q: ArrayLike) -> Array:
 
     Parameters
     ----------
-    q : array_like, shape (..., 2) or (..., 4); normalised internally
+    q : array_like, shape (..., 2) or (..., 4)
+        Normalised internally.
 
     Returns
     -------
     ndarray, shape (..., n, n)
+        Rotations; ``q`` and ``-q`` give the same one (the double cover).
+
+    Raises
+    ------
+    InputError
+        If ``q`` has another length, or is zero.
+
+    Examples
+    --------
+    ``(cos(t/2), sin(t/2))`` is the planar rotation by ``t``; a unit 4-vector gives a rotation:
+
+    >>> import numpy as np
+    >>> from trajopt.lie import orthogonality_error
+    >>> from trajopt.lift import rotation_from_unit_vector
+    >>> R2 = rotation_from_unit_vector([np.cos(0.3), np.sin(0.3)])
+    >>> bool(np.allclose(R2, [[np.cos(0.6), -np.sin(0.6)], [np.sin(0.6), np.cos(0.6)]]))
+    True
+    >>> R3 = rotation_from_unit_vector([0.5, -0.1, 0.7, 0.2])
+    >>> bool(orthogonality_error(R3) < 1e-15), bool(np.isclose(np.linalg.det(R3), 1.0))
+    (True, True)
     """
     q = np.asarray(q, dtype=float)
     if q.ndim < 1 or q.shape[-1] not in (2, 4):
@@ -208,3 +388,19 @@ def rotation_from_unit_vector(q: ArrayLike) -> Array:
         raise InputError("rotation_from_unit_vector needs a nonzero vector")
     q = q / norm
     return project(q[..., :, None] * q[..., None, :])
+
+
+__all__ = [
+    "MAX_N",
+    "SIGMA0",
+    "SIGMA1",
+    "SIGMA2",
+    "adjoint",
+    "basis",
+    "conv_so3_margin",
+    "in_conv_so3",
+    "in_conv_son",
+    "lift_of",
+    "project",
+    "rotation_from_unit_vector",
+]
