@@ -42,9 +42,33 @@ Edges = NDArray[np.int_]
 def as_edges(edges: ArrayLike) -> Edges:
     """Edges as an int array of shape ``(m, 2)``.
 
-    Accepts integers, or floats with integral values; anything else (booleans, strings, NaN,
-    values beyond ``2**53``) is a ``ValueError``. Ranges are checked against the number of agents
-    by :func:`check_edge_indices`.
+    Accepts integers, or floats with integral values (as a TOML or JSON file may carry them);
+    anything else (booleans, strings, NaN, values beyond ``2**53``) is refused. Ranges are
+    checked against the number of agents by :func:`check_edge_indices`.
+
+    Parameters
+    ----------
+    edges : array_like, shape (m, 2)
+
+    Returns
+    -------
+    ndarray of int, shape (m, 2)
+
+    Raises
+    ------
+    InputError
+        Naming the first row that is not a pair of integers.
+
+    Examples
+    --------
+    >>> from trajopt.formation import as_edges
+    >>> as_edges([(0, 1), (1.0, 2.0)])
+    array([[0, 1],
+           [1, 2]])
+    >>> as_edges([(0, 1), (1, 2.5)])
+    Traceback (most recent call last):
+    ...
+    trajopt.errors.InputError: edges must hold integer agent indices, got row 1 = [1.0, 2.5]
     """
     try:
         e = np.asarray(edges)
@@ -66,9 +90,31 @@ def as_edges(edges: ArrayLike) -> Edges:
 
 
 def check_edge_indices(e: Edges, n: int) -> None:
-    """Raise ``ValueError`` naming the first ``edge (I, J)`` with an agent outside ``0..n-1``.
+    """Raise naming the first ``edge (I, J)`` with an agent outside ``0..n-1``.
 
     Negative indices are refused too: numpy would silently read them from the end.
+
+    Parameters
+    ----------
+    e : ndarray of int, shape (m, 2)
+        From :func:`as_edges`.
+    n : int
+        Number of agents.
+
+    Raises
+    ------
+    InputError
+        ``edge (I, J): agent K out of range 0..n-1``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.formation import check_edge_indices
+    >>> check_edge_indices(np.array([(0, 1), (2, 0)]), 3)  # fine: nothing happens
+    >>> check_edge_indices(np.array([(0, 1), (1, -1)]), 3)
+    Traceback (most recent call last):
+    ...
+    trajopt.errors.InputError: edge (1, -1): agent -1 out of range 0..2
     """
     if len(e) and (e.min() < 0 or e.max() >= n):
         for i, j in e.tolist():
@@ -142,6 +188,9 @@ def _graph(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, Edges]:
 def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, Array]:
     """World-frame unit vectors ``g_ij = (p_i - p_j) / |p_i - p_j|`` and distances ``|p_i - p_j|``.
 
+    Coincident agents give ``dist = 0`` and NaN directions (no error here; the scenario checks
+    and the simulator refuse such states).
+
     Parameters
     ----------
     positions : array_like, shape (..., n, 3)
@@ -151,6 +200,21 @@ def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, 
     -------
     g : ndarray, shape (..., m, 3)
     dist : ndarray, shape (..., m)
+
+    Raises
+    ------
+    InputError
+        If the shapes are wrong, there is no agent, or an edge names an agent out of range.
+
+    Examples
+    --------
+    >>> from trajopt.formation import relative_directions
+    >>> g, dist = relative_directions([[0.0, 0, 0], [3, 4, 0]], [(0, 1), (1, 0)])
+    >>> g
+    array([[-0.6, -0.8,  0. ],
+           [ 0.6,  0.8,  0. ]])
+    >>> dist
+    array([5., 5.])
     """
     p, e = _graph(positions, edges)
     diff = p[..., e[:, 0], :] - p[..., e[:, 1], :]
@@ -163,17 +227,37 @@ def relative_directions(positions: ArrayLike, edges: ArrayLike) -> tuple[Array, 
 def bearings(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
     """Body-frame bearings ``b_ij = R_i^T (p_i - p_j)/|p_i - p_j|`` (eq. (2)).
 
-    Stacking the rows gives the bearing rigidity function ``b_G`` (eqs. (3)-(4)).
+    The paper's sign: agent i sees agent j along ``-b_ij``. Stacking the rows gives the bearing
+    rigidity function ``b_G`` (eqs. (3)-(4)).
 
     Parameters
     ----------
     positions : array_like, shape (..., n, 3)
     rotations : array_like, shape (..., n, 3, 3)
+        Leading axes broadcast against those of ``positions``.
     edges : array_like, shape (m, 2)
 
     Returns
     -------
     ndarray, shape (..., m, 3)
+        Unit vectors, each in the measuring agent's body frame.
+
+    Raises
+    ------
+    InputError
+        If the shapes disagree or an edge names an agent out of range.
+
+    Examples
+    --------
+    Agent 0, turned by 90 degrees about z, measures agent 1 one unit along the world's x axis:
+
+    >>> import numpy as np
+    >>> from trajopt.formation import bearings
+    >>> from trajopt.lie import exp_so3
+    >>> R = np.stack([exp_so3([0.0, 0.0, np.pi / 2]), np.eye(3)])
+    >>> np.round(bearings([[0.0, 0, 0], [1, 0, 0]], R, [(0, 1), (1, 0)]), 12) + 0.0
+    array([[0., 1., 0.],
+           [1., 0., 0.]])
     """
     p, e = _graph(positions, edges)
     R = _rotations(rotations, p)
@@ -182,7 +266,17 @@ def bearings(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Ar
 
 
 def rigidity_function(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
-    """Stacked bearing rigidity function ``b_G(chi)`` (eq. (3)), shape ``(..., 3m)``."""
+    """Stacked bearing rigidity function ``b_G(chi)`` (eq. (3)), shape ``(..., 3m)``.
+
+    :func:`bearings` with the edge axis flattened, in the row order of :func:`rigidity_matrix`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.formation import rigidity_function
+    >>> rigidity_function([[0.0, 0, 0], [0, 0, 2]], np.stack([np.eye(3)] * 2), [(0, 1), (1, 0)])
+    array([ 0.,  0., -1.,  0.,  0.,  1.])
+    """
     b = bearings(positions, rotations, edges)
     return b.reshape(b.shape[:-2] + (-1,))
 
@@ -192,16 +286,43 @@ def bearing_error(
 ) -> Array:
     """Bearing potential ``phi = 1/2 sum_ij |b*_ij - b_ij|^2`` (eqs. (6)-(7)).
 
+    The cost the controllers drive to zero; it is blind to the trivial motions (a common
+    translation, a scaling, a coordinated rotation of positions and attitudes).
+
     Parameters
     ----------
     positions : array_like, shape (..., n, 3)
     rotations : array_like, shape (..., n, 3, 3)
     edges : array_like, shape (m, 2)
     desired : array_like, shape (m, 3)
+        Desired bearings ``b*_ij``.
 
     Returns
     -------
     ndarray, shape (...)
+
+    Raises
+    ------
+    InputError
+        If the desired bearings do not have one row per edge.
+
+    Examples
+    --------
+    Zero at the target, and still zero after scaling, shifting and turning the whole team:
+
+    >>> import numpy as np
+    >>> from trajopt.formation import bearing_error, bearings
+    >>> from trajopt.lie import exp_so3, random_rotation
+    >>> rng = np.random.default_rng(0)
+    >>> p, R = rng.normal(size=(4, 3)), random_rotation(rng, 4)
+    >>> e = [(0, 1), (1, 2), (2, 3), (3, 0)]
+    >>> b_star = bearings(p, R, e)
+    >>> float(bearing_error(p, R, e, b_star))
+    0.0
+    >>> Q = exp_so3([0.3, -0.2, 0.9])
+    >>> moved = bearing_error(2.5 * p @ Q.T + 1.0, Q @ R, e, b_star)
+    >>> bool(moved < 1e-28)
+    True
     """
     b = bearings(positions, rotations, edges)
     d = np.asarray(desired, dtype=float)
@@ -214,7 +335,45 @@ def bearing_error(
 def rigidity_matrix(positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike) -> Array:
     """SE(3) bearing rigidity matrix ``B_G = d b_G / d chi`` (eq. (5)), analytic, ``(3m, 6n)``.
 
-    Columns ``[dp_0..dp_{n-1}, dtheta_0..dtheta_{n-1}]``; rotations perturbed in the body frame.
+    Columns ``[dp_0..dp_{n-1}, dtheta_0..dtheta_{n-1}]``; rotations perturbed in the body frame
+    (``R_i <- R_i exp(hat(dtheta_i))``; the blocks are in the module docstring).
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, 3)
+    rotations : array_like, shape (n, 3, 3)
+    edges : array_like, shape (m, 2)
+
+    Returns
+    -------
+    ndarray, shape (3m, 6n)
+
+    Raises
+    ------
+    InputError
+        If the configuration is batched or not finite, or an edge joins coincident agents.
+
+    Examples
+    --------
+    The Jacobian of :func:`rigidity_function` (central differences as the oracle), with the
+    trivial motions in its kernel:
+
+    >>> import numpy as np
+    >>> from trajopt.formation import rigidity_function, rigidity_matrix, trivial_motions
+    >>> from trajopt.lie import random_rotation
+    >>> rng = np.random.default_rng(0)
+    >>> p, R = rng.normal(size=(3, 3)), random_rotation(rng, 3)
+    >>> e = [(0, 1), (1, 2), (2, 0), (0, 2)]
+    >>> B = rigidity_matrix(p, R, e)
+    >>> B.shape
+    (12, 18)
+    >>> h, dp = 1e-6, np.zeros((3, 3))
+    >>> dp[1, 2] = h
+    >>> fd = (rigidity_function(p + dp, R, e) - rigidity_function(p - dp, R, e)) / (2 * h)
+    >>> bool(np.allclose(fd, B[:, 3 * 1 + 2], atol=1e-8))
+    True
+    >>> bool(np.abs(B @ trivial_motions(p, R)).max() < 1e-12)
+    True
     """
     p, e = _graph(positions, edges)
     R = _rotations(rotations, p)
@@ -246,7 +405,31 @@ def trivial_motions(positions: ArrayLike, rotations: ArrayLike) -> Array:
 
     A coordinated rotation about world axis ``a`` moves ``p_i`` by ``a x (p_i - c)`` (c the
     centroid) and turns every body by the same world rotation, i.e. ``dtheta_i = R_i^T a`` in the
-    body frame. Columns are orthonormalised.
+    body frame. Columns are orthonormalised. No bearing sees these motions, so they span the
+    kernel of :func:`rigidity_matrix` exactly when the framework is rigid.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, 3)
+    rotations : array_like, shape (n, 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (6n, 7)
+        Orthonormal columns, rows ordered as the columns of :func:`rigidity_matrix`.
+
+    Raises
+    ------
+    InputError
+        If the configuration is batched, empty or has a single agent.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.formation import trivial_motions
+    >>> T = trivial_motions(np.random.default_rng(0).normal(size=(4, 3)), np.stack([np.eye(3)] * 4))
+    >>> T.shape, bool(np.allclose(T.T @ T, np.eye(7)))
+    ((24, 7), True)
     """
     p = _positions(positions)
     R = _rotations(rotations, p)
@@ -289,6 +472,15 @@ class RigidityReport:
         necessary condition for rigidity fails there).
     singular_values : all singular values, descending.
     tol : the rank threshold used.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.formation import rigidity_report
+    >>> p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 2, 0.5]])
+    >>> e = [(0, 1), (1, 0), (0, 2), (2, 0), (1, 2), (2, 1)]
+    >>> print(rigidity_report(p, np.stack([np.eye(3)] * 3), e).summary())
+    rank 11 of 11 needed (deficit 0): infinitesimally bearing rigid
     """
 
     rank: int
@@ -300,6 +492,7 @@ class RigidityReport:
     tol: float
 
     def summary(self) -> str:
+        """One line: the rank against ``6n - 7``, the verdict, the agents that lack bearings."""
         verdict = "infinitesimally bearing rigid" if self.rigid else "NOT bearing rigid"
         s = f"rank {self.rank} of {self.required} needed (deficit {self.deficit}): {verdict}"
         if self.underdetermined_agents:
@@ -314,10 +507,44 @@ def rigidity_report(
 ) -> RigidityReport:
     """Rank of the rigidity matrix against ``6n - 7`` and the agents that lack bearings.
 
+    Infinitesimal bearing rigidity (Definition 1, eq. (5)): the bearings determine the
+    formation up to the 7 trivial motions iff ``rank B_G = 6n - 7``. A dense SVD; for large
+    sparse graphs see :func:`sparse_rigidity`.
+
     Parameters
     ----------
+    positions : array_like, shape (n, 3)
+    rotations : array_like, shape (n, 3, 3)
+    edges : array_like, shape (m, 2)
     rtol : float
-        Singular values below ``rtol * sigma_max`` count as zero.
+        Singular values below ``rtol * sigma_max`` count as zero (relative, so the verdict does
+        not depend on the formation's scale).
+
+    Returns
+    -------
+    RigidityReport
+
+    Raises
+    ------
+    InputError
+        If ``rtol`` is not in [0, 1), the configuration is invalid (see
+        :func:`rigidity_matrix`) or has fewer than 2 agents.
+
+    Examples
+    --------
+    The paper's example graph (Section V: edges 1-2, 2-3, 3-4, 1-5, 5-6, 6-7, here 0-based) is
+    not rigid in any position: each edge adds at most 2 to the rank.
+
+    >>> import numpy as np
+    >>> from trajopt.formation import rigidity_report
+    >>> from trajopt.lie import random_rotation
+    >>> rng = np.random.default_rng(0)
+    >>> paper_edges = [(0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6)]
+    >>> rep = rigidity_report(rng.normal(size=(7, 3)), random_rotation(rng, 7), paper_edges)
+    >>> rep.rank, rep.required, rep.rigid
+    (12, 35, False)
+    >>> rep.underdetermined_agents
+    (1, 2, 3, 4, 5, 6)
     """
     if (
         isinstance(rtol, bool)
@@ -353,7 +580,24 @@ def rigidity_report(
 def is_infinitesimally_rigid(
     positions: ArrayLike, rotations: ArrayLike, edges: ArrayLike, rtol: float = 1e-9
 ) -> bool:
-    """Whether the rigidity matrix has rank ``6n - 7`` (tolerance relative to ``sigma_max``)."""
+    """Whether the rigidity matrix has rank ``6n - 7`` (tolerance relative to ``sigma_max``).
+
+    ``rigidity_report(...).rigid``; see :func:`rigidity_report`.
+
+    Examples
+    --------
+    Three agents measuring each other in a generic triangle are rigid; two are not (they may
+    turn together about the line joining them):
+
+    >>> import numpy as np
+    >>> from trajopt.formation import is_infinitesimally_rigid
+    >>> p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 2, 0.5]])
+    >>> I3 = np.stack([np.eye(3)] * 3)
+    >>> is_infinitesimally_rigid(p, I3, [(0, 1), (1, 0), (0, 2), (2, 0), (1, 2), (2, 1)])
+    True
+    >>> is_infinitesimally_rigid(p[:2], I3[:2], [(0, 1), (1, 0)])
+    False
+    """
     return rigidity_report(positions, rotations, edges, rtol).rigid
 
 
@@ -362,11 +606,45 @@ def sparse_rigidity(
 ) -> dict[str, Any]:
     """Infinitesimal bearing rigidity of a large sparse framework without a dense SVD.
 
-    The rigidity matrix ``B`` (eq. (5)) comes from :func:`trajopt.formation.rigidity_matrix`,
-    built for ``chunk`` edges at a time and stored sparse; the smallest eigenvalues of ``B^T B``
-    are found by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``). Rigid iff exactly the 7
-    trivial motions have ``sigma^2 < 1e-10 sigma_max^2`` (stricter than the dense test's
+    The rigidity matrix ``B`` (eq. (5)) comes from :func:`rigidity_matrix`, built for ``chunk``
+    edges at a time and stored sparse; the 10 smallest eigenvalues of ``B^T B`` are found by
+    shift-invert Lanczos (``scipy.sparse.linalg.eigsh``). Rigid iff exactly the 7 trivial
+    motions have ``sigma^2 < 1e-10 sigma_max^2`` (stricter than the dense test's
     ``sigma < 1e-9 sigma_max``, which shift-invert cannot resolve).
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, 3)
+    rotations : array_like, shape (n, 3, 3)
+    edges : array_like, shape (m, 2)
+    chunk : int
+        Edges per dense block of the rigidity matrix.
+
+    Returns
+    -------
+    dict
+        ``rigid`` (bool); ``nullity``, the number of the 10 smallest eigenvalues below the
+        threshold (so at most 10: a count of 10 means "10 or more"); the smallest nonzero and
+        the largest singular value (the former ``None`` when all 10 are below the threshold).
+
+    Raises
+    ------
+    InputError
+        If the configuration is invalid, has fewer than 2 agents, or there is no edge.
+
+    Examples
+    --------
+    It agrees with the dense test:
+
+    >>> import numpy as np
+    >>> from trajopt.formation import is_infinitesimally_rigid, sparse_rigidity
+    >>> from trajopt.lie import random_rotation
+    >>> rng = np.random.default_rng(0)
+    >>> p, R = rng.normal(size=(8, 3)), random_rotation(rng, 8)
+    >>> e = np.array([(i, j) for i in range(8) for j in range(8) if 0 < abs(i - j) <= 2])
+    >>> res = sparse_rigidity(p, R, e)
+    >>> res["rigid"], res["nullity"], is_infinitesimally_rigid(p, R, e)
+    (True, 7, True)
     """
     import scipy.sparse as sp
     from scipy.sparse.linalg import eigsh
@@ -394,3 +672,21 @@ def sparse_rigidity(
         else None,
         "largest_singular_value": math.sqrt(top),
     }
+
+
+__all__ = [
+    "ALL_PAIRS_MAX_AGENTS",
+    "RigidityReport",
+    "as_edges",
+    "bearing_error",
+    "bearings",
+    "check_edge_indices",
+    "guarded_pairs",
+    "is_infinitesimally_rigid",
+    "relative_directions",
+    "rigidity_function",
+    "rigidity_matrix",
+    "rigidity_report",
+    "sparse_rigidity",
+    "trivial_motions",
+]
