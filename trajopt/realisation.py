@@ -42,8 +42,8 @@ from trajopt.lie import exp_so3, random_rotation
 
 Array = np.ndarray
 
-#: Largest team the scenario checks search a realisation for (dense 3n x 3n and 6n x 6n
-#: solves: about 0.7 s at 100 agents, 6 s at 200).
+#: Largest team the scenario checks search a realisation for: the search solves dense
+#: ``3n x 3n`` and ``6n x 6n`` systems, cubic in n (timings in ``docs/formulation.md`` 5.1).
 REALISE_MAX_AGENTS = 100
 
 
@@ -59,6 +59,15 @@ class Realisation:
     realised : ``error <= tol``.
     starts : starting rotations tried.
     iterations : alternations of the start that gave the result.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.realisation import realise_bearings
+    >>> b = [[-1.0, 0, 0], [1.0, 0, 0]]  # agents 0 and 1 measure each other along x
+    >>> r = realise_bearings(b, [(0, 1), (1, 0)], 2)
+    >>> r.realised, r.positions.shape, r.rotations.shape
+    (True, (2, 3), (2, 3, 3))
     """
 
     positions: Array
@@ -202,6 +211,37 @@ def realise_bearings(
     Realisation
         The best configuration found over all starts (centred); ``error`` is inf when no start
         gave a configuration with distinct measured agents.
+
+    Raises
+    ------
+    InputError
+        If the bearings are not finite with one row per edge, an edge names an agent out of
+        range, or a count or a starting state has the wrong value or shape.
+
+    Examples
+    --------
+    Bearings measured on a triangle are found again from other attitudes (the realisation is
+    the triangle up to a similarity):
+
+    >>> import numpy as np
+    >>> from trajopt.formation import bearings
+    >>> from trajopt.lie import random_rotation
+    >>> from trajopt.realisation import realise_bearings
+    >>> p = np.array([[0.0, 0, 0], [1, 0, 0], [0.2, 0.9, 0.3]])
+    >>> e = [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+    >>> b = bearings(p, random_rotation(np.random.default_rng(3), 3), e)
+    >>> r = realise_bearings(b, e, 3)
+    >>> r.realised, bool(np.abs(bearings(r.positions, r.rotations, e) - b).max() <= 1e-8)
+    (True, True)
+
+    Agent 0 claiming to see agent 1 where agent 2 is breaks the triangle's angle sum: no
+    configuration produces these bearings.
+
+    >>> bad = b.copy()
+    >>> bad[0] = b[1]
+    >>> r = realise_bearings(bad, e, 3, restarts=2)
+    >>> r.realised, bool(r.error > 0.1)
+    (False, True)
     """
     e = as_edges(edges)
     n = int(n)

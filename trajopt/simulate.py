@@ -42,7 +42,15 @@ MIN_SEPARATION = 1e-3
 
 @dataclass(frozen=True)
 class State:
-    """What a controller sees at step ``k``: the full state of every agent."""
+    """What a controller sees at step ``k``: the full state of every agent.
+
+    Attributes
+    ----------
+    k : step index, from 0.
+    positions : (n, 3) world-frame positions ``p_i(k)`` (a copy: the controller may not change
+        the plant's state).
+    rotations : (n, 3, 3) attitudes ``R_i(k)``, body to world.
+    """
 
     k: int
     positions: Array
@@ -55,7 +63,26 @@ class Controller(Protocol):
 
     ``reset(scenario)`` prepares a run; ``step(state)`` returns body-frame inputs ``v`` and
     ``omega`` of shape ``(n, 3)`` and an ``info`` dict whose ``"status"`` is ``"optimal"`` for a
-    successful solve and otherwise the solver's own word.
+    successful solve and otherwise the solver's own word. A controller only returns inputs:
+    :func:`simulate` owns the plant.
+
+    Examples
+    --------
+    Any class with these members is a controller (structural typing); this one turns every
+    body about its own z axis and does not translate:
+
+    >>> import numpy as np
+    >>> from trajopt.simulate import Controller
+    >>> class Turn:
+    ...     name = "turn"
+    ...     def reset(self, scenario):
+    ...         self.n = scenario.n
+    ...     def step(self, state):
+    ...         omega = np.zeros((self.n, 3))
+    ...         omega[:, 2] = 0.5
+    ...         return np.zeros((self.n, 3)), omega, {"status": "optimal"}
+    >>> isinstance(Turn(), Controller)
+    True
     """
 
     name: str
@@ -68,14 +95,69 @@ class Controller(Protocol):
 def plant_step(
     positions: Array, rotations: Array, v: Array, omega: Array, eps: float
 ) -> tuple[Array, Array]:
-    """One step of the exact plant: ``R exp(eps hat(omega))`` and ``p + eps R v``, batched."""
+    """One step of the exact plant (eq. (20)): ``R exp(eps hat(omega))`` and ``p + eps R v``.
+
+    Body-frame inputs held over the step; the position moves along the attitude at the start
+    of the step (module docstring). Batched over leading axes.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (..., n, 3)
+    rotations : ndarray, shape (..., n, 3, 3)
+    v, omega : ndarray, shape (..., n, 3)
+        Body-frame linear and angular velocities.
+    eps : float
+        Sampling time.
+
+    Returns
+    -------
+    positions, rotations : ndarray
+        The next state, same shapes.
+
+    Examples
+    --------
+    Two agents move forward in their own frames; agent 0 faces world x, agent 1 world y:
+
+    >>> import numpy as np
+    >>> from trajopt.lie import exp_so3, geodesic_distance
+    >>> from trajopt.simulate import plant_step
+    >>> p = np.array([[0.0, 0, 0], [1, 0, 0]])
+    >>> R = np.stack([np.eye(3), exp_so3([0.0, 0.0, np.pi / 2])])
+    >>> v = np.array([[1.0, 0, 0], [1.0, 0, 0]])
+    >>> omega = np.array([[0.0, 0, 1.0], [0, 0, 0]])
+    >>> p1, R1 = plant_step(p, R, v, omega, 0.1)
+    >>> np.round(p1, 12) + 0.0
+    array([[0.1, 0. , 0. ],
+           [1. , 0.1, 0. ]])
+    >>> np.round(geodesic_distance(R, R1), 12)  # agent 0 turned by eps |omega| = 0.1 rad
+    array([0.1, 0. ])
+    """
     p_next = positions + eps * np.einsum("...ij,...j->...i", rotations, v)
     R_next = rotations @ exp_so3(eps * omega)
     return p_next, R_next
 
 
 def input_energy(v: Array, omega: Array, W1: Array, W2: Array) -> Array:
-    """Energy term of eq. (17): ``sum_i 1/2 <W1 v_i, v_i> + 1/2 <W2 omega_i, omega_i>``."""
+    """Energy term of eq. (17): ``sum_i 1/2 <W1 v_i, v_i> + 1/2 <W2 omega_i, omega_i>``.
+
+    Parameters
+    ----------
+    v, omega : ndarray, shape (..., n, 3)
+    W1, W2 : ndarray, shape (3, 3)
+
+    Returns
+    -------
+    ndarray, shape (...)
+        One value per step (summed over agents); times ``eps`` it is a step's energy cost.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.simulate import input_energy
+    >>> v, omega = np.array([[1.0, 0, 0], [0, 2, 0]]), np.zeros((2, 3))
+    >>> float(input_energy(v, omega, np.eye(3), np.eye(3)))  # (1 + 4) / 2
+    2.5
+    """
     return 0.5 * (
         np.einsum("...ni,ij,...nj->...", v, W1, v)
         + np.einsum("...ni,ij,...nj->...", omega, W2, omega)
@@ -95,7 +177,29 @@ class Trajectory:
     solve_time : (K,) wall time of each controller step (s)
     status : (K,) ``"optimal"`` where the step's solve succeeded, else the solver's word
     info : per-step extra info from the controller (JSON-serialisable dicts)
-    stop_reason : ``"steps"``, ``"converged"`` or ``"collision: ..."``
+    stop_reason : ``"steps"``, ``"converged"``, ``"collision: ..."`` or
+        ``"nonfinite_state: ..."``
+    meta : the scenario's seed, n and m
+
+    Examples
+    --------
+    A trajectory is what :func:`simulate` returns; it saves to one ``.npz`` file and back:
+
+    >>> import tempfile, pathlib
+    >>> import numpy as np
+    >>> from trajopt import scenario
+    >>> from trajopt.simulate import Trajectory, simulate
+    >>> class Hold:
+    ...     name = "hold"
+    ...     def reset(self, scenario):
+    ...         self.n = scenario.n
+    ...     def step(self, state):
+    ...         return np.zeros((self.n, 3)), np.zeros((self.n, 3)), {}
+    >>> tr = simulate(scenario.paper_rigid(0), Hold(), steps=3)
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     back = Trajectory.load(tr.save(pathlib.Path(d) / "run.npz"))
+    >>> bool(np.array_equal(back.rotations, tr.rotations)), back.stop_reason
+    (True, 'steps')
     """
 
     scenario: str
@@ -117,6 +221,7 @@ class Trajectory:
 
     @property
     def n_steps(self) -> int:
+        """Number of steps taken, ``K``."""
         return int(self.v.shape[0])
 
     @property
@@ -136,6 +241,7 @@ class Trajectory:
 
     @property
     def final_error(self) -> float:
+        """Bearing error ``phi`` of eq. (7) at the last state."""
         return float(self.bearing_error[-1])
 
     @property
@@ -179,7 +285,7 @@ class Trajectory:
             self._write_npz(tmp, meta)
             tmp.replace(path)
         except BaseException:
-            tmp.unlink(missing_ok=True)  # no half-written temp file is left behind (regression)
+            tmp.unlink(missing_ok=True)  # no half-written temp file is left behind
             raise
         return path
 
@@ -244,6 +350,36 @@ def simulate(
     Returns
     -------
     Trajectory
+        Every step, failed ones included (zero input, status recorded); a run refused by the
+        collision or overflow guard ends at the last valid state.
+
+    Raises
+    ------
+    InputError
+        If ``steps``, ``stop_tol`` or ``min_separation`` is invalid.
+
+    Examples
+    --------
+    A controller that turns every body about its own z axis at 0.5 rad/s for four steps:
+    nobody moves, the energy is ``eps * 4 steps * 7 agents * 1/2 * 0.01 * 0.5^2``.
+
+    >>> import numpy as np
+    >>> from trajopt import scenario
+    >>> from trajopt.simulate import simulate
+    >>> class Turn:
+    ...     name = "turn"
+    ...     def reset(self, scenario):
+    ...         self.n = scenario.n
+    ...     def step(self, state):
+    ...         omega = np.zeros((self.n, 3))
+    ...         omega[:, 2] = 0.5
+    ...         return np.zeros((self.n, 3)), omega, {"status": "optimal"}
+    >>> sc = scenario.paper_rigid(0)
+    >>> tr = simulate(sc, Turn(), steps=4)
+    >>> tr.n_steps, tr.positions.shape, tr.failures, tr.stop_reason
+    (4, (5, 7, 3), 0, 'steps')
+    >>> bool(np.array_equal(tr.positions[-1], sc.positions)), round(tr.cost_energy, 12)
+    (True, 0.0035)
     """
     steps = scenario.steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
@@ -302,7 +438,7 @@ def simulate(
         with np.errstate(over="ignore", invalid="ignore"):
             p_next, R_next = plant_step(p, R, v, w, eps)
         if not (np.all(np.isfinite(p_next)) and np.all(np.isfinite(R_next))):
-            # refuse the step, as for a collision: inf passed the edge-length test (regression)
+            # refuse the step, as for a collision (inf would pass the edge-length test)
             stop_reason = f"nonfinite_state: step {k} would overflow the positions or attitudes"
             break
         _, dist = relative_directions(p_next, scenario.edges)
@@ -344,3 +480,14 @@ def simulate(
         stop_reason=stop_reason,
         meta={"seed": scenario.seed, "n": n, "m": scenario.m},
     )
+
+
+__all__ = [
+    "MIN_SEPARATION",
+    "Controller",
+    "State",
+    "Trajectory",
+    "input_energy",
+    "plant_step",
+    "simulate",
+]
