@@ -13,6 +13,13 @@ The package has one module per concept, every public name importable from here:
 :class:`Scenario` type, :func:`from_dict`, :func:`load`), :mod:`~trajopt.scenario.tomlio` (the
 file format) and :mod:`~trajopt.scenario.builders` (:func:`from_configuration`, the paper's
 example, random rigid targets, the built-in names).
+
+Examples
+--------
+>>> from trajopt import scenario
+>>> s = scenario.paper_rigid(seed=0)
+>>> s.name, s.n, s.m, s.step, s.steps
+('paper-rigid', 7, 20, 0.1, 300)
 """
 
 from trajopt.scenario.builders import (

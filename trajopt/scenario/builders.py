@@ -39,6 +39,43 @@ def from_configuration(
     A desired configuration that is not infinitesimally bearing rigid is allowed, with one
     :class:`NonRigidWarning` giving the rank and deficit. ``warn_rigidity=False`` skips that
     dense test (O(n^3): for large teams whose rigidity is known otherwise, :func:`sparse_rigid`).
+
+    Parameters
+    ----------
+    edges : array_like, shape (m, 2)
+    desired_positions : array_like, shape (n, 3)
+    positions : array_like, shape (n, 3)
+        Initial positions.
+    rotations : array_like, shape (n, 3, 3)
+        Initial attitudes.
+    desired_rotations : array_like, shape (n, 3, 3), optional
+        Identity when omitted: then ``b*_ij = (p*_i - p*_j) / |p*_i - p*_j|``.
+    warn_rigidity : bool
+        Test the target's rigidity and warn when it is not rigid.
+    **kwargs
+        Further :class:`~trajopt.scenario.Scenario` fields (``step``, ``W1``, ``name``, ...).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Naming the field, agent or edge at fault.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import from_configuration
+    >>> target = np.array([[0.0, 0, 0], [1, 0, 0], [0, 2, 0.5]])
+    >>> e = [(0, 1), (1, 0), (1, 2), (2, 1), (0, 2), (2, 0)]
+    >>> s = from_configuration(e, target, target + 0.2, np.stack([np.eye(3)] * 3), step=0.05)
+    >>> s.desired_bearings[:2]
+    array([[-1.,  0.,  0.],
+           [ 1.,  0.,  0.]])
+    >>> s.step, s.rigidity().rigid
+    (0.05, True)
     """
     dp = _array("desired_positions", desired_positions, (None, 3), row=_agent)
     n = dp.shape[0]
@@ -102,6 +139,29 @@ def paper(seed: int = 0, **kwargs: Any) -> Scenario:
     ``numpy.random.default_rng(seed)``; ``step = 0.1``, ``W1 = W2 = 0.01 I``,
     ``|v_k|, |omega_k| <= 1``, 300 steps. The graph is NOT bearing rigid (rank 12 of 35): a
     :class:`NonRigidWarning` says so.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the initial state.
+    **kwargs
+        Further :class:`~trajopt.scenario.Scenario` fields, overriding the choices above.
+
+    Returns
+    -------
+    Scenario
+
+    Examples
+    --------
+    >>> import warnings
+    >>> from trajopt import scenario
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     s = scenario.paper(0)
+    >>> s.n, s.m, s.edges[:3].tolist()
+    (7, 6, [[0, 1], [1, 2], [2, 3]])
+    >>> [w.category.__name__ for w in caught], "rank 12 of 35" in str(caught[0].message)
+    (['NonRigidWarning'], True)
     """
     pos, rot = _paper_initial(seed)
     return from_configuration(
@@ -117,7 +177,22 @@ def paper(seed: int = 0, **kwargs: Any) -> Scenario:
 
 
 def paper_rigid(seed: int = 0, **kwargs: Any) -> Scenario:
-    """:func:`paper` with :data:`RIGID_EXTRA_EDGES` added: 20 edges, infinitesimally rigid."""
+    """:func:`paper` with :data:`RIGID_EXTRA_EDGES` added: 20 edges, infinitesimally rigid.
+
+    The same agents, desired formation and initial state as :func:`paper` for the same seed;
+    the extra edges make the target unique up to the trivial motions.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt import scenario
+    >>> s = scenario.paper_rigid(0)
+    >>> rep = s.rigidity()
+    >>> s.m, rep.rank, rep.required
+    (20, 35, 35)
+    >>> round(float(rep.singular_values[rep.rank - 1]), 2)  # the smallest nonzero one
+    0.21
+    """
     pos, rot = _paper_initial(seed)
     edges = PAPER_EDGES + RIGID_EXTRA_EDGES
     return from_configuration(
@@ -134,7 +209,27 @@ def paper_rigid(seed: int = 0, **kwargs: Any) -> Scenario:
 
 def rigid_graph(desired_positions: Array, degree: int, rng: np.random.Generator) -> list:
     """A sparse symmetric graph on generic points: each agent measures its ``degree`` nearest
-    neighbours (and is measured back); random extra edges are added until rigid."""
+    neighbours (and is measured back); random extra edges are added until rigid.
+
+    Rigidity is tested at identity attitudes: for a symmetric graph the rank of the rigidity
+    matrix does not depend on the attitudes.
+
+    Returns
+    -------
+    list of (int, int)
+        Directed edges, each pair in both directions.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.formation import is_infinitesimally_rigid
+    >>> from trajopt.scenario import rigid_graph
+    >>> rng = np.random.default_rng(0)
+    >>> p = rng.random((6, 3))
+    >>> e = rigid_graph(p, 2, rng)
+    >>> is_infinitesimally_rigid(p, np.stack([np.eye(3)] * 6), e), set(e) == {(j, i) for i, j in e}
+    (True, True)
+    """
     n = len(desired_positions)
     d = np.linalg.norm(desired_positions[:, None] - desired_positions[None], axis=-1)
     np.fill_diagonal(d, np.inf)
@@ -166,6 +261,33 @@ def random_rigid(
     Desired positions uniform in ``[0, spread]^3``, desired attitudes Haar-random, a symmetric
     graph from :func:`rigid_graph`; initial positions uniform in the same cube and initial
     attitudes Haar-random, all from ``numpy.random.default_rng(seed)``.
+
+    Parameters
+    ----------
+    n : int, >= 3
+    seed : int
+    degree : int
+        Nearest neighbours each agent measures before random edges are added.
+    spread : float
+        Side of the cube.
+    **kwargs
+        Further :class:`~trajopt.scenario.Scenario` fields.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        If ``n`` is not an integer >= 3.
+
+    Examples
+    --------
+    >>> from trajopt import scenario
+    >>> s = scenario.random_rigid(5, seed=1)
+    >>> s.name, s.n, s.rigidity().rigid
+    ('random-rigid-5', 5, True)
     """
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 3:
         raise ScenarioError(f"random_rigid: n must be an integer >= 3, got {n!r}")
@@ -181,6 +303,7 @@ def random_rigid(
     )
 
 
+#: The fixed built-in scenarios by name (``random-rigid-N`` is parsed by :func:`check_name`).
 BUILTINS = {"paper": paper, "paper-rigid": paper_rigid}
 
 
@@ -196,7 +319,18 @@ def _cut(text: str, limit: int = 40) -> str:
 def check_name(name: str) -> int | None:
     """Validate a built-in scenario name without building it: ``None`` for a fixed scenario
     (``paper``, ``paper-rigid``), N for ``random-rigid-N``; :class:`ScenarioError` otherwise (the
-    one parser of these names: :func:`named` and the sweep configuration both use it)."""
+    one parser of these names: :func:`named` and the sweep configuration both use it).
+
+    Examples
+    --------
+    >>> from trajopt.scenario import check_name
+    >>> check_name("paper-rigid") is None, check_name("random-rigid-12")
+    (True, 12)
+    >>> check_name("random-rigid-2")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: scenario 'random-rigid-2': N must be in 3..200 ...
+    """
     if name in BUILTINS:
         return None
     if name.startswith("random-rigid-"):
@@ -205,7 +339,7 @@ def check_name(name: str) -> int | None:
             raise ScenarioError(f"unknown scenario '{_cut(name)}'")
         n = int(digits) if len(digits) <= 6 else RANDOM_RIGID_MAX_AGENTS + 1  # no 5000-digit int
         if not 3 <= n <= RANDOM_RIGID_MAX_AGENTS:
-            # random_rigid's dense rigidity test grows like n^3 (10 minutes at n = 300)
+            # random_rigid's dense rigidity test grows like n^3 (docs/formulation.md section 5)
             raise ScenarioError(
                 f"scenario '{_cut(name)}': N must be in 3..{RANDOM_RIGID_MAX_AGENTS} (for larger "
                 "teams use trajopt.scenario.sparse_rigid)"
@@ -218,7 +352,15 @@ def check_name(name: str) -> int | None:
 
 
 def named(name: str, seed: int = 0) -> Scenario:
-    """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``)."""
+    """A built-in scenario by name (``paper``, ``paper-rigid``, ``random-rigid-N``).
+
+    Examples
+    --------
+    >>> from trajopt import scenario
+    >>> s = scenario.named("random-rigid-6", seed=2)
+    >>> s.n, s.seed, s.name
+    (6, 2, 'random-rigid-6')
+    """
     n = check_name(name)
     return BUILTINS[name](seed) if n is None else random_rigid(n, seed)
 
@@ -230,20 +372,49 @@ def sparse_rigid(
 
     Desired positions uniform in a cube of side ``3 (n / 7)^(1/3)`` (the density of
     :func:`random_rigid` at 7 agents, kept as n grows), Haar-random desired
-    attitudes; every agent measures its ``degree`` nearest neighbours and is measured back (about
-    ``1.2 degree`` measured bearings per agent: 6.1-6.3 for ``degree = 5``); initial positions and
-    attitudes uniform and Haar-random like :func:`random_rigid`. If the graph is
-    not rigid (:func:`sparse_rigidity`), the degree is raised by one until it is.
+    attitudes; every agent measures its ``degree`` nearest neighbours and is measured back (a
+    symmetric k-nearest-neighbour graph has between ``degree`` and ``2 degree`` measured
+    bearings per agent, about ``1.2 degree`` in practice); initial positions and attitudes
+    uniform and Haar-random like :func:`random_rigid`. If the graph is not rigid
+    (:func:`~trajopt.formation.sparse_rigidity`), the degree is raised by one until it is.
 
-    :func:`random_rigid` adds random edges one at a time with a dense rigidity test each time,
-    which took 10 minutes at n = 300 on this machine; this builder needs one sparse test
-    (:func:`trajopt.formation.sparse_rigidity`) and builds the Scenario with
+    :func:`random_rigid` adds random edges one at a time with a dense rigidity test each time
+    (cubic in n); this builder needs one sparse test and builds the Scenario with
     :func:`from_configuration` without its dense rigidity warning (``warn_rigidity=False``).
-    Returns the scenario and the graph's ``degree``, ``measured_per_agent`` and the rigidity
-    result. Used by the scaling benchmark.
+    Used by the scaling benchmark.
+
+    Parameters
+    ----------
+    n : int, >= 3
+    seed : int
+    degree : int
+        Nearest neighbours each agent measures (raised until rigid).
+    check : bool
+        Test rigidity (one sparse eigenvalue problem); without it ``rigid`` is ``None``.
+
+    Returns
+    -------
+    scenario : Scenario
+    info : dict
+        The graph's ``degree``, ``measured_per_agent`` and the result of
+        :func:`~trajopt.formation.sparse_rigidity`.
+
+    Raises
+    ------
+    ScenarioError
+        If ``n`` is not an integer >= 3.
+
+    Examples
+    --------
+    >>> from trajopt import scenario
+    >>> s, info = scenario.sparse_rigid(30, seed=0)
+    >>> s.n, info["rigid"], info["degree"], 5 <= info["measured_per_agent"] <= 10
+    (30, True, 5, True)
     """
     from scipy.spatial import cKDTree
 
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 3:
+        raise ScenarioError(f"sparse_rigid: n must be an integer >= 3, got {n!r}")
     rng = np.random.default_rng(seed)
     side = 3.0 * (n / 7.0) ** (1.0 / 3.0)
     dp = side * rng.random((n, 3))
@@ -266,3 +437,21 @@ def sparse_rigid(
         edges, dp, pos, rot, dr, warn_rigidity=False, seed=seed, name=f"sparse-rigid-{n}"
     )
     return sc, {"degree": k, "measured_per_agent": len(edges) / n, **rig}
+
+
+__all__ = [
+    "BUILTINS",
+    "PAPER_DESIRED_POSITIONS",
+    "PAPER_EDGES",
+    "PAPER_POSITION_NOISE",
+    "RANDOM_RIGID_MAX_AGENTS",
+    "RIGID_EXTRA_EDGES",
+    "check_name",
+    "from_configuration",
+    "named",
+    "paper",
+    "paper_rigid",
+    "random_rigid",
+    "rigid_graph",
+    "sparse_rigid",
+]

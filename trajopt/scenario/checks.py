@@ -1,5 +1,9 @@
 """Scenario validation: the limits, the error and warning types, and the checks that name the
 item at fault (``agent K``, ``edge (I, J)``, the key).
+
+Every check raises :class:`ScenarioError` (an :class:`~trajopt.errors.InputError`, so a
+``ValueError``) with a message that starts with the item's name; tolerances are relative where a
+scale could change the verdict, so a formation validates independently of its units.
 """
 
 from __future__ import annotations
@@ -26,23 +30,42 @@ DEFAULT_WEIGHT = 0.01
 
 
 class ScenarioError(InputError):
-    """Invalid scenario data; the message names the item at fault."""
+    """Invalid scenario data; the message names the item at fault.
+
+    Examples
+    --------
+    >>> from trajopt.errors import InputError
+    >>> from trajopt.scenario import ScenarioError
+    >>> issubclass(ScenarioError, InputError), issubclass(ScenarioError, ValueError)
+    (True, True)
+    """
 
 
 #: Largest step budget a scenario, a sweep or the simulator accepts (a run of that length stores
 #: ~10^9 numbers per agent).
 MAX_STEPS = 10**8
-#: Largest sampling step ``eps``: beyond it ``eps * v`` overflows long before the bounds matter
-#: (``step = 1e300`` ran into NaN positions and a matplotlib error).
+#: Largest sampling step ``eps``: beyond it ``eps * v`` overflows long before the bounds matter.
 MAX_STEP = 1e6
 #: Largest MPC horizon (controllers, command line, sweeps): an NLP or conic program of 10^3
-#: stages is already minutes per step; 10^11 stages was a MemoryError, 10^6 an IPOPT build hang.
+#: stages is already minutes per step, and far larger ones exhaust memory while being built.
 MAX_HORIZON = 1000
 
 
 def check_horizon(horizon: object, what: str = "horizon") -> int:
     """``horizon`` as an ``int`` in ``1..MAX_HORIZON`` (any integer type), else InputError
-    naming ``what``."""
+    naming ``what``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import check_horizon
+    >>> check_horizon(np.int64(10))
+    10
+    >>> check_horizon(0, "--horizon")
+    Traceback (most recent call last):
+    ...
+    trajopt.errors.InputError: --horizon must be an integer >= 1, got 0
+    """
     if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
         raise InputError(f"{what} must be an integer >= 1, got {horizon!r}")
     if horizon > MAX_HORIZON:
@@ -51,7 +74,11 @@ def check_horizon(horizon: object, what: str = "horizon") -> int:
 
 
 class NonRigidWarning(UserWarning):
-    """The desired formation is not infinitesimally bearing rigid: the target is not unique."""
+    """The desired formation is not infinitesimally bearing rigid: the target is not unique.
+
+    Issued once by the builders (:func:`~trajopt.scenario.paper` does), with the rank and the
+    deficit; the scenario is still valid, but zero bearing error does not fix the shape.
+    """
 
 
 class UnrealisedBearingsWarning(UserWarning):
@@ -97,7 +124,31 @@ def _fmt(shape: tuple[int | None, ...]) -> str:
 
 
 def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
-    """Raise naming ``agent K`` when ``R[K]`` is not in SO(3) within ``tol``."""
+    """Raise naming ``agent K`` when ``R[K]`` is not in SO(3) within ``tol``.
+
+    Parameters
+    ----------
+    name : str
+        The item's name for the message (``"rotations"``, ``"desired_rotations"``).
+    R : ndarray, shape (n, 3, 3)
+    tol : float
+        Tolerance on ``|R^T R - I|_F`` and on ``|det R - 1|``.
+
+    Raises
+    ------
+    ScenarioError
+        Saying whether the matrix is a reflection or not a rotation at all.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import ScenarioError, check_rotations
+    >>> try:
+    ...     check_rotations("rotations", np.stack([np.eye(3), np.diag([1.0, 1.0, -1.0])]))
+    ... except ScenarioError as exc:
+    ...     print(exc)
+    rotations: agent 1 is a reflection (|R^T R - I| = 0, det = -1; tolerance 1e-06)
+    """
     for k, Rk in enumerate(R):
         with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
             orth = float(np.linalg.norm(Rk.T @ Rk - np.eye(3)))
@@ -110,18 +161,27 @@ def check_rotations(name: str, R: Array, tol: float = SO3_TOL) -> None:
             )
 
 
-#: Largest entry of a weight matrix, an overflow guard only: ``W = 1e308 I`` was accepted and
-#: the energy ``eps/2 v^T W v`` of eq. (17) became inf. The controllers degrade far below it:
-#: measured on a 3-agent scenario, ConvexMPC solves fine up to ``1e20 I`` and ends
-#: ``user_limit`` at ``1e40 I`` (recorded, never returned as optimal); BearingGradient is fine
-#: throughout.
+#: Largest entry of a weight matrix, an overflow guard only: beyond it the energy
+#: ``eps/2 v^T W v`` of eq. (17) overflows to inf. The controllers degrade far below it (their
+#: failures are recorded per step; ``docs/reliability.md``).
 MAX_WEIGHT = 1e100
 
 
 def check_spd(name: str, W: Array) -> None:
     """Raise unless ``W`` is symmetric positive definite with entries at most
     :data:`MAX_WEIGHT` (tests on ``W / max|W|``, so the verdict does not depend on the units of
-    the weight)."""
+    the weight).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import check_spd
+    >>> check_spd("W1", 1e-300 * np.eye(3))  # tiny but positive definite: fine
+    >>> check_spd("W1", np.diag([1.0, -1.0, 1.0]))
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: W1: weight matrix is not positive definite (min eig -1)
+    """
     scale = float(np.abs(W).max())
     if scale == 0:
         raise ScenarioError(f"{name}: weight matrix is not positive definite (W = 0)")
@@ -144,7 +204,19 @@ def check_spd(name: str, W: Array) -> None:
 
 
 def check_edges(edges: Any, n: int) -> NDArray[np.int_]:
-    """Edges ``(m, 2)`` of agent indices in ``0..n-1``; no self-loops, no duplicates."""
+    """Edges ``(m, 2)`` of agent indices in ``0..n-1``; no self-loops, no duplicates, at least one.
+
+    Examples
+    --------
+    >>> from trajopt.scenario import check_edges
+    >>> check_edges([(0, 1), (1, 0)], 2)
+    array([[0, 1],
+           [1, 0]])
+    >>> check_edges([(0, 1), (1, 1)], 2)
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: edge (1, 1): self-loop
+    """
     try:
         e = as_edges(edges)
     except (ValueError, TypeError) as exc:
@@ -175,7 +247,20 @@ LENGTH_RANGE = (1e-150, 1e150)
 
 def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> None:
     """Raise naming the edge whose two agents coincide (no bearing is defined) or whose length
-    is outside :data:`LENGTH_RANGE`."""
+    is outside :data:`LENGTH_RANGE`.
+
+    Coincidence is relative: closer than ``COINCIDENT_RTOL * max|p|``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import check_separation
+    >>> p = np.array([[0.0, 0, 0], [1, 0, 0], [1, 0, 1e-12]])
+    >>> check_separation("positions", p, np.array([(0, 1), (1, 2)]))
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: positions: edge (1, 2) joins coincident agents 1 and 2
+    """
     with np.errstate(over="ignore", invalid="ignore"):  # 1e200 entries: our error, not numpy's
         _, dist = relative_directions(positions, edges)
     scale = float(np.abs(positions).max())
@@ -191,7 +276,17 @@ def check_separation(name: str, positions: Array, edges: NDArray[np.int_]) -> No
 
 def check_distinct(name: str, positions: Array) -> None:
     """Raise naming two agents at one point even when no edge joins them: two bodies cannot
-    share a point, and controllers that keep every pair apart (ConvexMPC) need a direction."""
+    share a point, and controllers that keep every pair apart (ConvexMPC) need a direction.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import check_distinct
+    >>> check_distinct("positions", np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 0]]))
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: positions: agents 0 and 2 coincide (distance 0)
+    """
     n = len(positions)
     i, j = np.triu_indices(n, 1)
     d = np.linalg.norm(positions[i] - positions[j], axis=-1)
@@ -206,7 +301,21 @@ def check_consistent_target(
     bearings_: Array, positions: Array, rotations: Array, edges: NDArray[np.int_]
 ) -> None:
     """Raise naming the first edge whose desired bearing is not the bearing of the desired
-    configuration (eq. (2)), beyond :data:`UNIT_TOL`."""
+    configuration (eq. (2)), beyond :data:`UNIT_TOL`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trajopt.scenario import check_consistent_target
+    >>> p, R = np.array([[0.0, 0, 0], [1, 0, 0]]), np.stack([np.eye(3)] * 2)
+    >>> e = np.array([(0, 1), (1, 0)])
+    >>> check_consistent_target(np.array([[-1.0, 0, 0], [1, 0, 0]]), p, R, e)  # consistent
+    >>> check_consistent_target(np.array([[-1.0, 0, 0], [0, 1, 0]]), p, R, e)
+    ... # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: desired_bearings: edge (1, 0) differs ... by 1.41 ...
+    """
     b = bearings(positions, rotations, edges)
     err = np.linalg.norm(b - bearings_, axis=1)
     bad = np.nonzero(~(err <= UNIT_TOL))[0]
@@ -216,3 +325,26 @@ def check_consistent_target(
             f"desired_bearings: edge ({i}, {j}) differs from the bearing of desired_positions "
             f"by {err[bad[0]]:.3g} (tolerance {UNIT_TOL:g})"
         )
+
+
+__all__ = [
+    "COINCIDENT_RTOL",
+    "DEFAULT_WEIGHT",
+    "LENGTH_RANGE",
+    "MAX_HORIZON",
+    "MAX_STEP",
+    "MAX_STEPS",
+    "MAX_WEIGHT",
+    "SO3_TOL",
+    "UNIT_TOL",
+    "NonRigidWarning",
+    "ScenarioError",
+    "UnrealisedBearingsWarning",
+    "check_consistent_target",
+    "check_distinct",
+    "check_edges",
+    "check_horizon",
+    "check_rotations",
+    "check_separation",
+    "check_spd",
+]

@@ -1,4 +1,11 @@
-"""The :class:`Scenario` type: validated on construction, read from a plain dict or a TOML file."""
+"""The :class:`Scenario` type: validated on construction, read from a plain dict or a TOML file.
+
+A scenario is immutable and always valid: ``__post_init__`` checks every field
+(:mod:`trajopt.scenario.checks`), so ``dataclasses.replace`` re-validates. The builders
+(:func:`from_dict`, :func:`load` and :mod:`trajopt.scenario.builders`) add the checks of the
+target that cost more than a field check: realisability of bearings given without a
+configuration, and infinitesimal rigidity (one warning each, never an error).
+"""
 
 from __future__ import annotations
 
@@ -13,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.formation import bearings, rigidity_report
+from trajopt.formation import RigidityReport, bearings, rigidity_report
 from trajopt.jsonio import atomic_write_text
 from trajopt.realisation import REALISE_MAX_AGENTS, Realisation, realise_bearings
 from trajopt.scenario.checks import (
@@ -58,6 +65,33 @@ class Scenario:
     name : label used in reports.
     desired_positions, desired_rotations : optional desired configuration the bearings came from
         (used for plots; the controllers only see ``desired_bearings``).
+
+    Raises
+    ------
+    ScenarioError
+        On construction (and on ``dataclasses.replace``), naming the first field, agent or edge
+        at fault.
+
+    Examples
+    --------
+    Three agents in a directed cycle, the desired bearings read off a triangle (identity
+    attitudes):
+
+    >>> import dataclasses
+    >>> import numpy as np
+    >>> from trajopt.formation import bearings
+    >>> from trajopt.scenario import Scenario, ScenarioError
+    >>> target = np.array([[0.0, 0, 0], [1, 0.2, 0.1], [0.3, 1.1, -0.4]])
+    >>> edges = [(0, 1), (1, 2), (2, 0)]
+    >>> I3 = np.stack([np.eye(3)] * 3)
+    >>> s = Scenario(edges, bearings(target, I3, edges), target + 0.1, I3, name="cycle")
+    >>> s.n, s.m, s.step, float(s.W1[0, 0])
+    (3, 3, 0.1, 0.01)
+    >>> try:
+    ...     dataclasses.replace(s, step=-1.0)
+    ... except ScenarioError as exc:
+    ...     print(exc)
+    step: must be positive, got -1.0
     """
 
     edges: NDArray[np.int_]
@@ -157,7 +191,8 @@ class Scenario:
         return int(self.edges.shape[0])
 
     def target_configuration(self) -> tuple[Array, Array] | None:
-        """The desired configuration, if known: ``(positions, rotations)``."""
+        """The desired configuration, if known: ``(positions, rotations)``; rotations default to
+        the identity when only ``desired_positions`` is given."""
         if self.desired_positions is None:
             return None
         R = self.desired_rotations
@@ -170,7 +205,27 @@ class Scenario:
         the initial attitudes (:func:`trajopt.realisation.realise_bearings`); None for teams of
         more than ``REALISE_MAX_AGENTS`` agents (not searched). With a desired configuration
         given, its bearings are the desired ones by construction and this search is not
-        needed."""
+        needed.
+
+        The default search (``restarts=4, seed=0``) runs once per scenario object (cached).
+
+        Examples
+        --------
+        Bearings given without a configuration (a triangle, every edge both ways) are
+        realised:
+
+        >>> import numpy as np
+        >>> from trajopt.formation import bearings
+        >>> from trajopt.scenario import Scenario
+        >>> target = np.array([[0.0, 0, 0], [1, 0.2, 0.1], [0.3, 1.1, -0.4]])
+        >>> e = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2)]
+        >>> I3 = np.stack([np.eye(3)] * 3)
+        >>> s = Scenario(e, bearings(target, I3, e), target + 0.1, I3)
+        >>> r = s.realisation()
+        >>> b = bearings(r.positions, r.rotations, e)
+        >>> r.realised, bool(np.abs(b - s.desired_bearings).max() < 1e-6)
+        (True, True)
+        """
         if self.n > REALISE_MAX_AGENTS:
             return None
         if (restarts, seed) == (4, 0):
@@ -213,19 +268,44 @@ class Scenario:
         )
         return self.positions, self.rotations, where + ": rigidity at the initial positions)", r
 
-    def rigidity(self):
+    def rigidity(self) -> RigidityReport:
         """Rigidity report of the desired configuration: the given one, else a realisation of the
-        desired bearings (:meth:`realisation`), else the initial state."""
+        desired bearings (:meth:`realisation`), else the initial state.
+
+        Examples
+        --------
+        >>> from trajopt import scenario
+        >>> print(scenario.paper_rigid(0).rigidity().summary())
+        rank 35 of 35 needed (deficit 0): infinitesimally bearing rigid
+        """
         p, R, _, _ = self._rigidity_configuration()
         return rigidity_report(p, R, self.edges)
 
     def with_initial_state(self, positions: ArrayLike, rotations: ArrayLike) -> Scenario:
-        """A copy with another initial state (re-validated)."""
+        """A copy with another initial state (re-validated).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from trajopt import scenario
+        >>> s = scenario.paper_rigid(0)
+        >>> t = s.with_initial_state(s.desired_positions, s.desired_rotations)
+        >>> bool(np.array_equal(t.positions, s.desired_positions)), t.name
+        (True, 'paper-rigid')
+        """
         return dataclasses.replace(self, positions=positions, rotations=rotations)
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, Any]:
-        """Plain-Python form, the schema of the TOML file."""
+        """Plain-Python form, the schema of the TOML file (:func:`from_dict` reads it back).
+
+        Examples
+        --------
+        >>> from trajopt import scenario
+        >>> d = scenario.paper_rigid(0).to_dict()
+        >>> sorted(d)[:5], len(d["edges"])
+        (['W1', 'W2', 'desired_bearings', 'desired_positions', 'desired_rotations'], 20)
+        """
         d: dict[str, Any] = {
             "name": self.name,
             "step": self.step,
@@ -248,7 +328,11 @@ class Scenario:
         return d
 
     def save(self, path: str | Path) -> Path:
-        """Write the scenario as TOML (floats printed with ``repr``: the round trip is exact)."""
+        """Write the scenario as TOML (floats printed with ``repr``: the round trip is exact).
+
+        The file is written atomically (:func:`trajopt.jsonio.atomic_write_text`); see
+        :func:`load` for the round trip. Returns the path.
+        """
         return atomic_write_text(Path(path), dumps_toml(self.to_dict()))
 
 
@@ -297,7 +381,45 @@ def from_dict(d: dict[str, Any], source: str = "scenario", _stacklevel: int = 2)
 
     Either ``desired_bearings`` or ``desired_positions`` (with optional ``desired_rotations``,
     default identity) must be given. A target that is not infinitesimally bearing rigid is
-    allowed, with one :class:`NonRigidWarning` giving the rank and deficit.
+    allowed, with one :class:`NonRigidWarning` giving the rank and deficit; bearings given
+    without a configuration are searched for a realisation, with one
+    :class:`UnrealisedBearingsWarning` when none is found.
+
+    Parameters
+    ----------
+    d : dict
+        The keys of the TOML schema (:meth:`Scenario.to_dict`).
+    source : str
+        What to call ``d`` in messages (:func:`load` passes the file's path).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        ``SOURCE: ...`` naming the key, agent or edge at fault.
+
+    Examples
+    --------
+    A target given as positions; the bearings are read off it (eq. (2)):
+
+    >>> import numpy as np
+    >>> from trajopt.scenario import ScenarioError, from_dict
+    >>> s = from_dict({
+    ...     "edges": [[0, 1], [1, 0], [1, 2], [2, 1], [0, 2], [2, 0]],
+    ...     "desired_positions": [[0.0, 0, 0], [1, 0, 0], [0, 2, 0.5]],
+    ...     "positions": [[0.1, 0, 0], [1, 0.2, 0], [0, 2, 0]],
+    ...     "rotations": [np.eye(3).tolist()] * 3,
+    ... })
+    >>> s.desired_bearings[0]
+    array([-1.,  0.,  0.])
+    >>> try:
+    ...     from_dict({"edges": [[0, 1]], "positions": [], "rotations": []}, "s.toml")
+    ... except ScenarioError as exc:
+    ...     print(exc)
+    s.toml: give 'desired_bearings' or 'desired_positions' for the target
     """
     check_keys(d, source)
     kwargs = dict(d)
@@ -329,6 +451,25 @@ def from_dict(d: dict[str, Any], source: str = "scenario", _stacklevel: int = 2)
 
 
 def load(path: str | Path) -> Scenario:
-    """Load a scenario from a TOML file; every problem is a :class:`ScenarioError` naming it."""
+    """Load a scenario from a TOML file; every problem is a :class:`ScenarioError` naming it.
+
+    :func:`from_dict` on the file's table, the file's path as ``source``.
+
+    Examples
+    --------
+    :meth:`Scenario.save` and ``load`` are an exact round trip:
+
+    >>> import pathlib, tempfile
+    >>> import numpy as np
+    >>> from trajopt import scenario
+    >>> s = scenario.random_rigid(5, seed=1)
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     t = scenario.load(s.save(pathlib.Path(d) / "s.toml"))
+    >>> bool(np.array_equal(t.rotations, s.rotations)), t.name == s.name
+    (True, True)
+    """
     d = read_toml(path)
     return from_dict(d, source=str(path), _stacklevel=3)
+
+
+__all__ = ["Scenario", "from_dict", "load"]

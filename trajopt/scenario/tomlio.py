@@ -17,6 +17,7 @@ from trajopt.scenario.checks import ScenarioError
 
 
 def _toml_value(v: Any) -> str:
+    """One TOML value: floats by ``repr`` (exact round trip), strings with JSON's escapes."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -37,7 +38,40 @@ def _toml_value(v: Any) -> str:
 
 
 def dumps_toml(d: dict[str, Any]) -> str:
-    """Minimal TOML writer for flat tables of numbers, strings and nested arrays."""
+    """Minimal TOML writer for flat tables of numbers, strings and nested arrays.
+
+    Enough for the scenario schema (:meth:`~trajopt.scenario.Scenario.to_dict`); tomllib reads
+    it back exactly (floats are written with ``repr``).
+
+    Parameters
+    ----------
+    d : dict
+        Keys to values: numbers, strings, booleans, or (nested) lists of them.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    TypeError
+        For a value of any other type.
+
+    Examples
+    --------
+    >>> import tomllib
+    >>> from trajopt.scenario import dumps_toml
+    >>> d = {"name": 'a "quoted" name', "step": 0.1, "edges": [[0, 1], [1, 0]]}
+    >>> print(dumps_toml(d), end="")
+    name = "a \\"quoted\\" name"
+    step = 0.1
+    edges = [
+      [0, 1],
+      [1, 0],
+    ]
+    >>> tomllib.loads(dumps_toml(d)) == d
+    True
+    """
     lines = []
     for k, v in d.items():
         if isinstance(v, list) and v and isinstance(v[0], list):
@@ -48,6 +82,7 @@ def dumps_toml(d: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The keys of a scenario file and the TOML types each accepts.
 _KEYS = {
     "name": str,
     "step": (int, float),
@@ -64,12 +99,23 @@ _KEYS = {
     "desired_positions": list,
     "desired_rotations": list,
 }
+#: Keys a scenario file must give (the target comes from ``desired_bearings`` or
+#: ``desired_positions``; :func:`trajopt.scenario.from_dict` checks that).
 _REQUIRED = ("edges", "positions", "rotations")
 
 
 def check_keys(d: Any, source: str) -> None:
     """Raise naming ``source`` and the key unless ``d`` is a table of known keys of the right
-    types with every required key."""
+    types with every required key.
+
+    Examples
+    --------
+    >>> from trajopt.scenario.tomlio import check_keys
+    >>> check_keys({"edges": [], "positions": [], "rotations": [], "colour": 1}, "s.toml")
+    Traceback (most recent call last):
+    ...
+    trajopt.scenario.checks.ScenarioError: s.toml: unknown key 'colour'
+    """
     if not isinstance(d, dict):
         raise ScenarioError(f"{source}: expected a table of keys")
     for key in d:
@@ -89,7 +135,24 @@ def check_keys(d: Any, source: str) -> None:
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """The table of a TOML file; a missing, unreadable or malformed file is a ScenarioError."""
+    """The table of a TOML file; a missing, unreadable or malformed file is a ScenarioError.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from trajopt.scenario import ScenarioError
+    >>> from trajopt.scenario.tomlio import read_toml
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     path = pathlib.Path(d) / "s.toml"
+    ...     _ = path.write_text("step = 0.1\\n", encoding="utf-8")
+    ...     table = read_toml(path)
+    ...     try:
+    ...         read_toml(pathlib.Path(d) / "missing.toml")
+    ...     except ScenarioError as exc:
+    ...         missing = str(exc).endswith("missing.toml: no such file")
+    >>> table, missing
+    ({'step': 0.1}, True)
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -101,3 +164,6 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except ValueError as exc:  # TOMLDecodeError, and tomllib's 4300-digit integer limit
         raise ScenarioError(f"{path}: malformed TOML ({' '.join(str(exc).split())})") from None
+
+
+__all__ = ["check_keys", "dumps_toml", "read_toml"]
