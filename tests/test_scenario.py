@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from trajopt import formation as fm
 from trajopt import scenario as sc
 from trajopt.formation import bearings
 
@@ -246,17 +247,86 @@ def test_scenario_is_frozen():
         s.step = 1.0  # type: ignore[misc]
 
 
-# ------------------------------------------------------------------------------ TOML round trip
-@pytest.mark.parametrize(
-    "build",
-    [quiet_paper, sc.paper_rigid, lambda: sc.random_rigid(5, 1)],
-    ids=["paper", "paper_rigid", "random_rigid_5_1"],
-)
-def test_toml_round_trip_is_exact(build, tmp_path: Path):
-    s = build()
-    path = s.save(tmp_path / "s.toml")
-    t = sc.load(path)
+# ------------------------------------------------------------------------------ every builder
+def hand_triangle() -> sc.Scenario:
+    target = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.2, 1.5, 0.4]])
+    edges = [(i, j) for i in range(3) for j in range(3) if i != j]
+    rot = Rotation.random(3, random_state=np.random.default_rng(2)).as_matrix()
+    return sc.from_configuration(edges, target, target + 0.3, rot, name="triangle")
+
+
+#: Every scenario builder, with whether it promises a rigid target.
+BUILDERS = {
+    "paper": (lambda seed: quiet_paper(seed), False),
+    "paper_rigid": (lambda seed: sc.paper_rigid(seed), True),
+    "random_rigid_5": (lambda seed: sc.random_rigid(5, seed), True),
+    "random_rigid_9_degree_2": (lambda seed: sc.random_rigid(9, seed, degree=2), True),
+    "sparse_rigid_20": (lambda seed: sc.sparse_rigid(20, seed)[0], True),
+    "named_random_rigid_6": (lambda seed: sc.named("random-rigid-6", seed), True),
+    "from_configuration": (lambda seed: hand_triangle(), True),
+}
+
+
+@pytest.fixture(params=sorted(BUILDERS), ids=sorted(BUILDERS))
+def built(request) -> tuple[sc.Scenario, bool]:
+    build, rigid = BUILDERS[request.param]
+    return build(3), rigid
+
+
+def test_every_builder_gives_a_valid_scenario(built):
+    """Valid: re-validating its own fields passes, and the target holds, checked here from eq.
+    (2) directly: unit bearings equal to those of the desired configuration, rotations in SO(3),
+    distinct initial positions."""
+    s, _ = built
+    assert_scenarios_identical(s, dataclasses.replace(s))
+    p, R = s.target_configuration()
+    for (i, j), b in zip(s.edges, s.desired_bearings, strict=True):
+        d = p[i] - p[j]
+        np.testing.assert_allclose(b, R[i].T @ d / np.sqrt(d @ d), rtol=0, atol=1e-14)
+    for Rk in np.concatenate([s.rotations, R]):
+        np.testing.assert_allclose(Rk.T @ Rk, np.eye(3), atol=1e-12)
+        assert abs(np.linalg.det(Rk) - 1.0) < 1e-12
+    gaps = [np.linalg.norm(s.positions[i] - s.positions[j]) for i, j in np.ndindex(s.n, s.n)]
+    assert sorted(gaps)[s.n] > 0  # the n zeros are the diagonal
+
+
+def test_every_builder_is_rigid_where_it_promises(built):
+    """numpy's rank of the rigidity matrix at the target against 6n - 7 (the paper's graph:
+    rank 12 of 35, and the builder warns)."""
+    s, rigid = built
+    p, R = s.target_configuration()
+    rank = np.linalg.matrix_rank(fm.rigidity_matrix(p, R, s.edges))
+    assert (rank == 6 * s.n - 7) == rigid == s.rigidity().rigid
+    if not rigid:
+        assert rank == 12
+
+
+def test_every_builder_round_trips_through_toml_exactly(built, tmp_path: Path):
+    """The file reads back to the same scenario, and warns exactly when the target is not
+    rigid."""
+    s, rigid = built
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t = sc.load(s.save(tmp_path / "s.toml"))
     assert_scenarios_identical(s, t)
+    assert [w.category for w in caught] == ([] if rigid else [sc.NonRigidWarning])
+
+
+@pytest.mark.parametrize("name", sorted(set(BUILDERS) - {"from_configuration"}))
+def test_every_seeded_builder_is_reproducible_by_seed(name):
+    build, _ = BUILDERS[name]
+    a, b, c = build(5), build(5), build(6)
+    assert_scenarios_identical(a, b)
+    assert not np.allclose(a.rotations, c.rotations)
+
+
+@pytest.mark.parametrize("builder", [sc.random_rigid, sc.sparse_rigid])
+@pytest.mark.parametrize("n", [2, 0, -1, 3.0, True])
+def test_random_builders_refuse_teams_below_three(builder, n):
+    """sparse_rigid had no check: n = 1 failed inside scipy's KD-tree, n = 2 built a scenario
+    that cannot be rigid."""
+    with pytest.raises(sc.ScenarioError, match=r"n must be an integer >= 3"):
+        builder(n, 0)
 
 
 def test_toml_round_trip_with_non_default_settings(tmp_path: Path):
