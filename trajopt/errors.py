@@ -13,13 +13,33 @@ from __future__ import annotations
 
 
 class InputError(ValueError):
-    """Bad input, refused with a message that names the item at fault."""
+    """Bad input, refused with a message that names the item at fault.
+
+    Examples
+    --------
+    >>> from trajopt.errors import InputError
+    >>> from trajopt.lie import hat
+    >>> try:
+    ...     hat([1.0, 2.0])
+    ... except InputError as exc:
+    ...     print(exc)
+    hat expects shape (..., 3), got (2,)
+    >>> issubclass(InputError, ValueError)
+    True
+    """
 
 
 def recordable_error(exc: BaseException) -> bool:
     """Whether an exception from a controller or its solver is a failure to record (the run goes
     on): any ``Exception``, and a Rust panic inside a solver (pyo3 raises it as
-    ``PanicException``, a ``BaseException``); not ``KeyboardInterrupt`` or ``SystemExit``."""
+    ``PanicException``, a ``BaseException``); not ``KeyboardInterrupt`` or ``SystemExit``.
+
+    Examples
+    --------
+    >>> from trajopt.errors import recordable_error
+    >>> recordable_error(ZeroDivisionError()), recordable_error(KeyboardInterrupt())
+    (True, False)
+    """
     return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
 
 

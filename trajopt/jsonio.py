@@ -31,6 +31,17 @@ def jsonable(x: Any, nonfinite: NonFinite = "str") -> Any:
 
     Mappings become dicts with string keys, tuples and arrays lists. ``nonfinite="str"``:
     ``str(x)`` (``"nan"``, ``"inf"``; :func:`float` reads them back); ``"none"``: ``None``.
+
+    Examples
+    --------
+    >>> import json
+    >>> import numpy as np
+    >>> from trajopt.jsonio import jsonable
+    >>> x = {"err": np.float64(1.5e-9), "steps": np.int64(12), "v": np.array([1.0, np.inf])}
+    >>> jsonable(x)
+    {'err': 1.5e-09, 'steps': 12, 'v': [1.0, 'inf']}
+    >>> json.dumps(jsonable(x, nonfinite="none"), allow_nan=False)
+    '{"err": 1.5e-09, "steps": 12, "v": [1.0, null]}'
     """
     if isinstance(x, Mapping):
         return {str(k): jsonable(v, nonfinite) for k, v in x.items()}
@@ -59,6 +70,16 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
     On any exception (including KeyboardInterrupt) the temp file is removed; a reader sees the old
     file or the new one, never a partial one.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from trajopt.jsonio import atomic_write_text
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     path = atomic_write_text(pathlib.Path(d) / "out.txt", "done\\n")
+    ...     text, left = path.read_text(), sorted(p.name for p in pathlib.Path(d).iterdir())
+    >>> text, left
+    ('done\\n', ['out.txt'])
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
@@ -78,6 +99,19 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
 
 def write_json(path: str | Path, obj: Any, indent: int = 1, nonfinite: NonFinite = "str") -> Path:
-    """``obj`` as strict JSON (:func:`jsonable`), written with :func:`atomic_write_text`."""
+    """``obj`` as strict JSON (:func:`jsonable`), written with :func:`atomic_write_text`.
+
+    Examples
+    --------
+    >>> import json, math, pathlib, tempfile
+    >>> from trajopt.jsonio import write_json
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     back = json.loads(write_json(pathlib.Path(d) / "r.json", {"x": math.nan}).read_text())
+    >>> back, float(back["x"])
+    ({'x': 'nan'}, nan)
+    """
     text = json.dumps(jsonable(obj, nonfinite), indent=indent, allow_nan=False)
     return atomic_write_text(path, text)
+
+
+__all__ = ["TMP_SUFFIX", "atomic_write_text", "jsonable", "write_json"]
