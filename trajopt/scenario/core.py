@@ -110,8 +110,8 @@ class Scenario:
     desired_rotations: Array | None = None
 
     def __post_init__(self) -> None:
-        # huge entries (1e200) overflow inside the checks; the check's own error says what is
-        # wrong, numpy's overflow warnings in front of it named nothing (regression)
+        # huge entries (1e200) overflow inside the checks: the check's own error says what is
+        # wrong, so numpy's overflow warnings, which name nothing, are silenced
         with np.errstate(over="ignore", invalid="ignore"):
             self._validate()
 
@@ -163,7 +163,7 @@ class Scenario:
             isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
         ):
             raise ScenarioError(f"seed: expected an integer, got {type(self.seed).__name__}")
-        if self.seed is not None and self.seed < 0:  # as --seed and sweep seeds (regression)
+        if self.seed is not None and self.seed < 0:  # as --seed and sweep seeds
             raise ScenarioError(f"seed: must be >= 0, got {self.seed}")
         if not isinstance(self.name, str):
             raise ScenarioError(f"name: expected a string, got {type(self.name).__name__}")
