@@ -78,12 +78,45 @@ class NonRigidWarning(UserWarning):
 
     Issued once by the builders (:func:`~trajopt.scenario.paper` does), with the rank and the
     deficit; the scenario is still valid, but zero bearing error does not fix the shape.
+
+    Examples
+    --------
+    A caller who knows may silence it:
+
+    >>> import warnings
+    >>> from trajopt import scenario
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("error")  # any other warning would fail here
+    ...     warnings.simplefilter("ignore", scenario.NonRigidWarning)
+    ...     s = scenario.paper(0)
+    >>> s.rigidity().deficit
+    23
     """
 
 
 class UnrealisedBearingsWarning(UserWarning):
     """No configuration producing the desired bearings was found (they may be inconsistent, and
-    then no controller brings the bearing error to zero); see :mod:`trajopt.realisation`."""
+    then no controller brings the bearing error to zero); see :mod:`trajopt.realisation`.
+
+    Examples
+    --------
+    A triangle in which agent 0 claims to see agent 1 where agent 2 is:
+
+    >>> import warnings
+    >>> import numpy as np
+    >>> from trajopt import formation, scenario
+    >>> p, I3 = np.array([[0.0, 0, 0], [1, 0, 0], [0.2, 0.9, 0.3]]), np.stack([np.eye(3)] * 3)
+    >>> e = [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+    >>> b = formation.bearings(p, I3, e)
+    >>> b[0] = b[1]
+    >>> d = {"edges": e, "desired_bearings": b.tolist(), "positions": (p + 0.3).tolist(),
+    ...      "rotations": I3.tolist()}
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     s = scenario.from_dict(d)
+    >>> [w.category.__name__ for w in caught]
+    ['UnrealisedBearingsWarning']
+    """
 
 
 def _array(
