@@ -60,14 +60,22 @@ def test_printed_second_order_step_eq24_is_not_second_order():
     assert 6.0 < errs[0] / errs[1] < 10.0
 
 
-def test_program_is_dpp_and_compiled_once():
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_program_is_built_once_per_structure(backend):
     sc = S.paper_rigid(0)
-    c = ConvexMPC(horizon=3)
+    c = ConvexMPC(horizon=3, backend=backend)
     c.reset(sc)
-    prog = c._program
-    assert prog.prob.is_dcp(dpp=True)
+    prog = c.program
     c.reset(S.paper_rigid(1))  # same structure, new initial state: no rebuild
-    assert c._program is prog
+    assert c.program is prog
+    c.reset(S.random_rigid(5, 3))  # another graph: a new program
+    assert c.program is not prog
+
+
+def test_reference_program_is_dpp():
+    c = ConvexMPC(horizon=2, backend="cvxpy")
+    c.reset(S.paper_rigid(0))
+    assert c.program.prob.is_dcp(dpp=True)
 
 
 def test_greedy_is_the_one_stage_mpc():
@@ -90,7 +98,7 @@ def test_first_stage_prediction_matches_plant():
     v, w, info = c.step(st)
     assert info["status"] == "optimal"
     p1, _ = plant_step(sc.positions, sc.rotations, v, w, sc.step)
-    np.testing.assert_allclose(c._program.p.value[0].reshape(-1, 3), p1, atol=1e-6)
+    np.testing.assert_allclose(c.plan.p[0], p1, atol=1e-6)
     # the planned attitude's skew part is eps * omega (chordal model), exactly
     Z, X = c.lifted_plan()
     skew = np.einsum("nba,nbc->nac", sc.rotations, X[0])
@@ -99,16 +107,19 @@ def test_first_stage_prediction_matches_plant():
     np.testing.assert_allclose(vee(skew), sc.step * w, atol=1e-6)
 
 
-def test_lifted_plan_lies_in_conv_so3():
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_lifted_plan_lies_in_conv_so3(backend):
+    """The LMI holds at the solution (lambda_min(Z) >= 0 to the solver's tolerance) and X is in
+    conv(SO(3)) by trajopt.lift's independent test; the reported so3_distance is the plan's."""
     sc = S.paper_rigid(1)
-    c = ConvexMPC(horizon=3)
+    c = ConvexMPC(horizon=3, backend=backend)
     c.reset(sc)
     _, _, info = c.step(State(0, sc.positions, sc.rotations))
     Z, X = c.lifted_plan()
     assert np.all(np.linalg.eigvalsh(Z)[..., 0] > -1e-7)
-    np.testing.assert_allclose(np.trace(Z, axis1=-2, axis2=-1), 1.0, atol=1e-7)
-    assert np.all(np.linalg.svd(X, compute_uv=False) <= 1 + 1e-6)
-    assert info["so3_distance"] >= 0 and info["lift_rank_max"] >= 1
+    assert np.all(in_conv_so3(X, tol=1e-6))
+    sv = np.linalg.svd(X, compute_uv=False)
+    assert info["so3_distance"] == pytest.approx(np.abs(sv - 1).max(), abs=1e-12)
 
 
 def test_bearing_models_agree_at_the_nominal():
@@ -208,12 +219,14 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
         np.testing.assert_allclose(tr.rotations[-1][i], opt.rotation, atol=1e-6)
 
 
-@pytest.mark.parametrize("cls", [GreedyRelaxation, lambda: ConvexMPC(horizon=5)])
-def test_converges_on_paper_rigid(cls):
-    """Budget: greedy needs 218 steps, H = 5 about 91-111 (measured); allow 400."""
-    tr = simulate(S.paper_rigid(0), cls(), steps=400, stop_tol=1e-7)
+@pytest.mark.parametrize(
+    "cls, budget", [(GreedyRelaxation, 300), (lambda: ConvexMPC(horizon=5), 150)]
+)
+def test_converges_on_paper_rigid(cls, budget):
+    """Greedy needs 218 steps, H = 5 about 91-111 (measured): both within their budget."""
+    tr = simulate(S.paper_rigid(0), cls(), steps=budget, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
-    assert tr.steps_to(1e-6) is not None and tr.steps_to(1e-6) <= 400
+    assert tr.steps_to(1e-6) is not None
 
 
 def _hard_initial_states(count: int) -> list[S.Scenario]:
@@ -271,7 +284,7 @@ def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
     def broken(*args, **kwargs):
         raise cp.error.SolverError("injected")
 
-    monkeypatch.setattr(c._program.prob, "solve", broken)
+    monkeypatch.setattr(c.program, "solve", broken)
     p1, R1 = plant_step(sc.positions, sc.rotations, v0, w0, sc.step)
     v1, w1, info = c.step(State(1, p1, R1))
     assert info["status"] == "solver_error"

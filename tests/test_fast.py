@@ -1,4 +1,4 @@
-"""The fast ConvexMPC backend (trajopt.controllers.fast) against the cvxpy reference.
+"""The direct Clarabel backend of ConvexMPC against the cvxpy reference, and the backend protocol.
 
 Both backends solve one convex program per step. The checks, from strongest to weakest:
 
@@ -33,10 +33,12 @@ from trajopt.controllers.convex import (
     ConvexMPC,
     GreedyRelaxation,
 )
-from trajopt.controllers.fast import _Pattern, lift_rows, svec_weights, vee_of_rt
+from trajopt.controllers.convex import mpc as convex_mpc
+from trajopt.controllers.convex.clarabel_backend import _Pattern, lift_rows, svec_weights
+from trajopt.controllers.convex.model import vee_of_rt
 from trajopt.errors import InputError
 from trajopt.lie import exp_so3, hat, random_rotation, vee
-from trajopt.lift import lift_of, project
+from trajopt.lift import lift_of
 from trajopt.simulate import State, plant_step, simulate
 
 
@@ -127,42 +129,10 @@ OPTIONS = {
 }
 
 
-def _cvxpy_solution_in_fast(cf: ConvexMPC, cc: ConvexMPC) -> np.ndarray:
-    """The reference's solution as the fast backend's variable vector."""
-    pf, pc = cf._program, cc._program
-    H, n = cf.horizon, cf.scenario.n
-    Z = np.array([[z.value for z in row] for row in pc.Z])
-    return pf.assemble(
-        project(Z),
-        pc.v.value.reshape(H, n, 3),
-        pc.w.value.reshape(H, n, 3),
-        pc.p.value.reshape(H, n, 3),
-        None if pc.sigma is None else pc.sigma.value,
-    )
-
-
 def _fast_solution_in_cvxpy(cf: ConvexMPC, cc: ConvexMPC) -> tuple[float, float]:
     """Objective and worst constraint violation of the fast solution in the cvxpy problem."""
-    pf, pc = cf._program, cc._program
-    blocks = pf.split(pf.prob.x)
-    H, n = cf.horizon, cf.scenario.n
-    saved = {v: v.value for v in pc.prob.variables()}
-    Zf = lift_of(blocks["X"])
-    for k, row in enumerate(pc.Z):
-        for i, z in enumerate(row):
-            z.save_value(Zf[k, i])
-    pc.v.save_value(blocks["v"].reshape(H, 3 * n))
-    pc.w.save_value(blocks["w"].reshape(H, 3 * n))
-    pc.p.save_value(blocks["p"].reshape(H, 3 * n))
-    if pc.sigma is not None:
-        pc.sigma.save_value(blocks["sigma"])
-    if pc.e is not None:
-        pc.e.save_value(-blocks["y"][-1].reshape(-1))
-    value = float(pc.prob.objective.value)
-    viol = max(float(np.max(c.violation())) for c in pc.prob.constraints)
-    for var, val in saved.items():
-        var.save_value(val)
-    return value, viol
+    viol = cc.program.violations(cf.plan)
+    return cc.program.objective(cf.plan), max(viol.values())
 
 
 def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
@@ -180,15 +150,15 @@ def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
     rel = 1e-6 if a["attempts"] == b["attempts"] == 1 else 1e-5
     allowed = max(rel * abs(fb), 2 * gap_abs)
     assert abs(fa - fb) <= allowed, (what, fa, fb)
-    pf = cf._program
+    pf = cf.program
     # the reference's point in the fast program: feasible, same objective (solver-independent)
-    xc = _cvxpy_solution_in_fast(cf, cc)
-    viol = pf.violation(xc)
+    xc = pf.assemble(cc.plan)
+    viol = pf.violations(cc.plan)
     # 10 x the feasibility tolerance of the attempt that produced the point (1e-8, or 1e-7 after
     # the last retry), relative like Clarabel's: to max(1, |b|, |A x|) (infinity norms)
     scale = max(1.0, np.abs(pf.b).max(), np.abs(pf.A_matrix() @ xc).max())
     assert max(viol.values()) < 10 * _gap_tol(b["attempts"], "tol_feas") * scale, (what, viol)
-    assert pf.objective(xc) == pytest.approx(fb, rel=1e-10, abs=1e-10), what
+    assert pf.objective(cc.plan) == pytest.approx(fb, rel=1e-10, abs=1e-10), what
     # and the fast point in the cvxpy program
     value, cviol = _fast_solution_in_cvxpy(cf, cc)
     assert value == pytest.approx(fa, rel=1e-10, abs=1e-10), what
@@ -202,8 +172,8 @@ def _compare(cf: ConvexMPC, cc: ConvexMPC, st: State, what: str) -> dict:
     tol = 10 * max(_gap_tol(a["attempts"]), _gap_tol(b["attempts"])) * max(1.0, abs(fb))
     lower = min(fa, fb) - tol
     bound = sum(np.sqrt(2 * max(f - lower, 0.0) / mu) for f in (fa, fb))
-    uf = np.concatenate([pf.v.value.ravel(), pf.w.value.ravel()])
-    uc = np.concatenate([cc._program.v.value.ravel(), cc._program.w.value.ravel()])
+    uf = np.concatenate([cf.plan.v.ravel(), cf.plan.omega.ravel()])
+    uc = np.concatenate([cc.plan.v.ravel(), cc.plan.omega.ravel()])
     assert np.linalg.norm(uf - uc) <= bound, (what, np.linalg.norm(uf - uc), bound)
     return {
         "du": max(np.abs(vf - vc).max(), np.abs(wf - wc).max()),
@@ -328,14 +298,12 @@ def test_fast_failure_reports_status_and_falls_back():
     st = State(0, sc.positions, sc.rotations)
     c.step(st)
     plan = c._plan_v.copy()
-    import trajopt.controllers.convex as convex
-
-    old = convex.RETRY_SETTINGS
+    old = convex_mpc.RETRY_SETTINGS
     try:
-        convex.RETRY_SETTINGS = ({"max_iter": 1},) * 3
+        convex_mpc.RETRY_SETTINGS = ({"max_iter": 1},) * 3
         v, w, info = c.step(st)
     finally:
-        convex.RETRY_SETTINGS = old
+        convex_mpc.RETRY_SETTINGS = old
     assert info["status"] == "user_limit" and info["attempts"] == 4
     assert info["fallback"] == "shifted_plan"
     np.testing.assert_allclose(v, plan[1])
@@ -510,7 +478,7 @@ def test_kkt_matrix_has_clarabels_pattern_and_is_quasi_definite():
     c = ConvexMPC(horizon=3)
     c.reset(sc)
     c.step(State(0, sc.positions, sc.rotations))
-    prog = c._program
+    prog = c.program
     K = prog.kkt_matrix().toarray()
     nx, m = prog.P_matrix().shape[0], prog.A_matrix().shape[0]
     assert K.shape == (nx + m, nx + m)
@@ -555,7 +523,7 @@ def test_case_work_counts_the_cases_program_without_solving(capsys, monkeypatch)
     sc, _ = S.sparse_rigid(6, 1)
     c = ConvexMPC(horizon=2)
     c.reset(sc)
-    ref = bench.factor_statistics(c._program.kkt_matrix(), repeats=0)
+    ref = bench.factor_statistics(c.program.kkt_matrix(), repeats=0)
     assert (w["dim"], w["nnz_L"], w["multiply_adds"]) == (
         ref["dim"],
         ref["nnz_L"],

@@ -42,8 +42,8 @@ from hypothesis.extra import numpy as hnp
 from trajopt import attitude, formation, lie, lift
 from trajopt import scenario as sc
 from trajopt.controllers import CONTROLLERS, make_controller
-from trajopt.controllers import convex as convex_mod
 from trajopt.controllers.convex import RETRY_SETTINGS, ConvexMPC
+from trajopt.controllers.convex import mpc as convex_mod
 from trajopt.controllers.gradient import BearingGradient
 from trajopt.controllers.ipopt import IpoptMPC, build_problem
 from trajopt.controllers.lqr import LQRBaseline
@@ -715,15 +715,15 @@ class ClarabelFaults:
 
         monkeypatch.setattr(clarabel.DefaultSolver, "solve", solve)
         c.reset(s)  # build now; simulate's reset keeps the same program
-        prob = c._program.prob
-        prob_solve = prob.solve
+        prog = c.program
+        prog_solve = prog.solve
 
-        def recorded(*args, **kwargs):
+        def recorded(settings):
             self.attempt = sum(k == self.k for k, _ in self.calls)  # 0-based attempt number
-            self.calls.append((self.k, kwargs))
-            return prob_solve(*args, **kwargs)
+            self.calls.append((self.k, dict(settings)))
+            return prog_solve(settings)
 
-        monkeypatch.setattr(prob, "solve", recorded)
+        monkeypatch.setattr(prog, "solve", recorded)
         real_step = c.step
 
         def step(state: State):

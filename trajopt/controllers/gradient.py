@@ -12,8 +12,8 @@ With ``phi = 1/2 sum |b*_ij - b_ij|^2`` and ``b_ij = R_i^T g_ij``:
   SE(3)^n; it needs distances and the neighbours' measurements;
 * position (``mode="bearing-only"``): the Zhao-Zelazo law with body-frame bearings,
   ``v_i = k_v sum_j P(b_ij) b*_ij``: own bearings only, no distances. With attitudes also moving it
-  is not a gradient flow, and on ``paper_rigid()`` it does not converge (measured: the error wanders
-  between 0.1 and 2 over 3000 steps); kept for comparison.
+  is not a gradient flow, and on ``paper_rigid()`` it does not converge (``docs/formulation.md``
+  section 8); kept for comparison.
 
 Inputs are scaled down (keeping their direction) to meet the box bounds of the scenario.
 """

@@ -1,4 +1,4 @@
-"""Nonconvex horizon MPC directly on SO(3) with CasADi and IPOPT (issue 4, item 3).
+"""Nonconvex horizon MPC directly on SO(3) with CasADi and IPOPT.
 
 At every step the controller solves the horizon problem that :class:`ConvexMPC` relaxes, with
 the exact exp-map plant and the exact bearing cost of eq. (7), from the current state ``x_0``:
@@ -24,10 +24,8 @@ Numerics
   ``omega = 0`` exactly.
 * Rotations are 9 free entries per agent (row-major); the exact dynamics keep them on SO(3).
 * ``shooting="multiple"`` (default) makes the states decision variables with the dynamics as
-  equality constraints; ``"single"`` eliminates them. Measured on ``paper_rigid()`` (n = 7):
-  the same closed loop either way, but single shooting has a dense Hessian and builds slowly
-  (H = 5: build 2.5 s vs 1.0 s, median step 56 ms vs 18 ms; H = 10: build 67 s, step ~500 ms
-  vs ~30-65 ms), so multiple shooting is the default.
+  equality constraints; ``"single"`` eliminates them (the same closed loop, but a dense Hessian
+  that builds and solves far more slowly).
 * The NLP is built once per (n, edges, H, terminal, shooting, separation) as a CasADi
   ``nlpsol`` whose parameters are the current state, the desired bearings, the weights,
   ``eps``, the separation radii and ``M``; the bounds enter as ``lbx``/``ubx``. Builds are cached
@@ -44,22 +42,14 @@ Separation (a deviation from the bare problem)
 The bare problem above is ill-posed near collisions: the bearing of an edge flips sign when one
 agent passes through the other, so a plan that drives two agents through (or onto) each other
 turns a bearing by pi at almost no energy, and IPOPT follows it into the singularity of
-``d / |d|`` (measured: a plan ending with two agents 1.3e-11 apart, gradient 2e5, then
-``Error_In_Step_Computation``). On ``paper_rigid()`` with H = 5 and no constraint, 16 of 79 steps
-fail (``Error_In_Step_Computation``, ``Maximum_Iterations_Exceeded``) and the closed loop
-oscillates before converging. By default every guarded pair (:func:`trajopt.formation.
-guarded_pairs`: every pair up to 20 agents, the measured pairs beyond, the rule ConvexMPC uses)
-therefore keeps, at every stage,
+``d / |d|``. By default every guarded pair (:func:`trajopt.formation.guarded_pairs`, the rule
+ConvexMPC uses) therefore keeps, at every stage,
 
     |p_i(k) - p_j(k)|^2 >= r_ij^2,    r_ij = min(s L0, |p_i(0) - p_j(0)|),
 
 with ``s = min_separation`` (default 0.1), ``L0`` the smallest distance between guarded agents
 in the scenario's initial state, and ``p(0)`` the current state (so zero input is always
-feasible). Before, only the measured edges were guarded, so two agents that no edge joins could
-pass through each other (regression test ``test_unmeasured_pair_is_kept_apart``). The optimal
-plans do press against it (edges at exactly ``s L0`` for several steps on ``paper_rigid()``),
-i.e. the constraint is active and changes the solution; ``min_separation=0`` gives the bare
-problem.
+feasible). ``min_separation=0`` gives the bare problem.
 
 Status: ``"optimal"`` only when IPOPT returns ``Solve_Succeeded``; otherwise IPOPT's own
 ``return_status``. A start that ends ``Solved_To_Acceptable_Level`` is used (its status says so)
@@ -699,7 +689,7 @@ class IpoptMPC:
 
         pool = pool_of(results)
         if not pool:
-            # retries with safer settings before the fallback (issue 7): a cold start (IPOPT's
+            # retries with safer settings before the fallback: a cold start (IPOPT's
             # default barrier start, no multiplier warm start) from the shifted guess, then from
             # the held state with zero inputs
             retries = [w_warm] if mult is not None else []

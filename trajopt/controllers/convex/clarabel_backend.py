@@ -1,114 +1,61 @@
-"""Fast backend of :class:`~trajopt.controllers.convex.ConvexMPC`: the same program, assembled once.
+"""The direct Clarabel backend of ConvexMPC: the program assembled once in Clarabel's standard form.
 
-The cvxpy reference (:mod:`trajopt.controllers.convex`) re-canonicalises its DPP program at every
-step. Here the program is written directly in Clarabel's standard form
+The cvxpy reference (:mod:`.cvxpy_backend`) re-canonicalises its DPP program at every step. Here
+the same program is written directly as
 
     min 1/2 x^T P x + q^T x   s.t.   A x + s = b,   s in K = {0}^a x R_+^b x (S^4_+)^(H n),
 
-with the sparsity pattern of ``P`` and ``A`` computed once per (scenario structure, horizon,
-options) (:class:`_Pattern`); each MPC step recomputes only the numerical values (vectorised numpy
-over stages, agents and edges: no Python loop over agents) and passes them to the same
-:class:`clarabel.DefaultSolver` through its in-place data update (``DefaultSolver.update``, which
-needs presolve and chordal decomposition off), so the solver's setup is done once.
+with the sparsity pattern of ``P`` and ``A`` computed once per program structure
+(:class:`_Pattern`); a step recomputes only the numbers (vectorised over stages, agents and
+edges) and hands them to the same :class:`clarabel.DefaultSolver` through its in-place data
+update, so the solver's set-up is done once.
 
-The model is the reference's term for term (module docstring of :mod:`.convex`), written in
-variables that describe the same feasible set:
+Variables that describe the same feasible set as the reference's:
 
 * each lifted attitude is parametrised by ``X = A(Z)`` itself (9 numbers): on trace-one symmetric
   4 x 4 matrices ``A`` is an affine bijection with inverse ``Z = L(X) = (I + A^dagger(X)) / 4``
   (:func:`trajopt.lift.lift_of`), so ``Z >= 0, tr Z = 1`` becomes the single LMI
-  ``svec(L(X)) in S^4_+`` and the equality ``tr Z = 1`` disappears;
+  ``svec(L(X)) in S^4_+``;
 * the bearing residuals ``y = r - D x`` are variables with cost ``1/2 |y|^2`` (the terminal cost
-  adds ``1/2 y_H^T LM LM^T y_H``, since the reference's ``e = -y_H``): ``P`` is diagonal but for
-  that block (``residuals="gram"`` puts ``D^T D`` into ``P`` instead: fewer variables, the same
-  solve time; kept for comparison).
-
-``tests/test_fast.py`` checks the equivalence without trusting either solver: the reference's
-solution put into these data is feasible and has the reference's objective, and conversely.
+  adds ``1/2 y_H^T LM LM^T y_H``): ``P`` is diagonal but for that block, so the KKT system is as
+  sparse as the graph (``residuals="gram"`` puts ``D^T D`` into ``P`` instead).
 
 Clarabel's ``PSDTriangleConeT(4)`` takes the upper triangle of a symmetric matrix column by column
-with the off-diagonal entries scaled by ``sqrt(2)`` (so that the inner product is preserved; the
-convention of cvxpy's Clarabel interface, ``PSD_TRIANGLE_KIND = UPPER``,
-``PSD_SQRT2_SCALING = True``); :func:`svec_weights` gives that map.
-
-What does not help (measured): an interior-point method
-has no useful warm start (Clarabel offers none); eliminating ``v``, ``omega`` and ``y``
-beforehand saves about 13% of the solve; the 4 x 4 blocks do not separate (the bearing terms
-couple neighbours, the dynamics couple stages). A step is about 15-20 Clarabel iterations, each
-dominated by one sparse LDL factorisation of the KKT system, whose fill grows faster than
-linearly with N H on neighbourhood graphs (see :mod:`trajopt.bench`).
-
-Neither does a first-order conic solver (measured, 7 agents, H = 10, the same standard-form
-data): SCS 3.3 (ADMM with QDLDL and Anderson acceleration), warm-started from the previous
-step's solution, needed a median of 400 iterations (190 ms per step) at ``eps = 1e-5``, with a
-relative objective error up to 8e-5, and 575 iterations (266 ms) at ``eps = 1e-7``: two to three
-times Clarabel's time. Nor, by a flop count, would a stage-wise (Riccati) factorisation at this
-size: the bearing rows couple all agents within a stage, so each stage's Newton block is dense in
-the 12 n state coordinates (``X``, ``p``), about ``H (12 n)^3 = 6e6`` multiply-adds per
-factorisation (times a small constant), the same order as QDLDL's 2.7 ms for the whole sparse
-KKT matrix (measured with the ``qdldl`` package on the same pattern).
-
-The benchmark counts that work for the system solved here (:func:`trajopt.bench.kkt_work` on
-:meth:`FastProgram.kkt_matrix`; counted, not a bound). Full run of 2026-12-16
-(``benchmarks/results/``): at 7 agents, H = 10 the KKT system has order 5540, and one
-factorisation under QDLDL's AMD ordering takes 3.0e6 multiply-adds (other labellings of the same
-matrix give AMD orderings down to about 2.5e6). A step does 17 of them (median 16 iterations +
-1). The ``qdldl`` package runs them at 1.16e9 per second: 43 ms, an estimate of half of the 85 ms
-step (Clarabel's own Rust QDLDL is not timed separately; the rest is its triangular solves with
-iterative refinement and the cone scalings). At one core's ``dgemm`` peak (3.5e10 per second)
-the same work takes 1.4 ms. So the arithmetic does not exclude a step of a few milliseconds: that
-would take a compiled interior-point method that factorises near the dense rate on fronts of at
-most ~200 columns and spends little else per iteration, which Clarabel's supernodal option
-(faer) does not do at this size (measured slower than QDLDL). The work grows like N^1.94 H^2.52
-over the scaling grid (the step time so far like N^1.64 H^1.66); at N = 1000, H = 10 one
-factorisation takes 8.7e10 multiply-adds (``benchmarks/kkt_work.py``), 2.5 s at one core's peak,
-so a step of about 20 iterations needs some 50 s of arithmetic on one core (25 s on both at
-peak), far from 1 s, under this formulation and ordering.
+with the off-diagonal entries scaled by ``sqrt(2)`` (cvxpy's convention too); :func:`svec_weights`
+gives that map. Solve times and what did not speed the solve up: ``docs/performance.md``.
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from trajopt.controllers.convex.backend import STATUS_MAP, Attempt, status_word
+from trajopt.controllers.convex.model import (
+    Plan,
+    ProgramSpec,
+    StepData,
+    separation_price,
+    separation_slack,
+    vee_of_rt,
+)
 from trajopt.errors import InputError, recordable_error
 from trajopt.lift import basis
 
 Array = np.ndarray
 
-#: Clarabel status -> the cvxpy status word the reference reports (cvxpy's CLARABEL.STATUS_MAP).
-STATUS_MAP = {
-    "Solved": "optimal",
-    "AlmostSolved": "optimal_inaccurate",
-    "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible_inaccurate",
-    "DualInfeasible": "unbounded",
-    "AlmostDualInfeasible": "unbounded_inaccurate",
-    "MaxIterations": "user_limit",
-    "MaxTime": "user_limit",
-    "NumericalError": "solver_error",
-    "InsufficientProgress": "solver_error",
-    "Unsolved": "solver_error",
-}
-#: Settings the fast backend always uses (data updates need presolve and chordal decomposition
-#: off; structural zeros of the fixed pattern must be kept).
+#: Settings every solve uses (data updates need presolve and chordal decomposition off;
+#: structural zeros of the fixed pattern must be kept).
 BASE_SETTINGS: dict[str, Any] = {
     "verbose": False,
     "presolve_enable": False,
     "chordal_decomposition_enable": False,
     "input_sparse_dropzeros": False,
 }
-
-#: Upper-triangle, column-major order of a 4 x 4 symmetric matrix (Clarabel's triangle).
-_TRIU_R = np.array([r for c in range(4) for r in range(c + 1)])
-_TRIU_C = np.array([c for c in range(4) for r in range(c + 1)])
-
-
 #: Clarabel settings that a data update cannot change (a new solver is set up instead).
 _IMMUTABLE_SETTINGS = (
     "equilibrate_enable",
@@ -127,15 +74,13 @@ _IMMUTABLE_SETTINGS = (
 )
 #: Row groups of the zero cone, in their order (they come first).
 _ZERO_ROWS = ("att", "pos", "fix", "res", "term")
-
-
-def status_word(status: object) -> str:
-    """Clarabel's status word (``"Solved"``, ``"AlmostSolved"``, ...) of a solution's status."""
-    return str(status).split(".")[-1]
+#: Upper-triangle, column-major order of a 4 x 4 symmetric matrix (Clarabel's triangle).
+_TRIU_R = np.array([r for c in range(4) for r in range(c + 1)])
+_TRIU_C = np.array([c for c in range(4) for r in range(c + 1)])
 
 
 class SolverError(RuntimeError):
-    """Clarabel refused the data or failed inside (reported as status ``solver_error``)."""
+    """Clarabel refused the data or failed inside (an attempt with status ``solver_error``)."""
 
 
 def svec_weights() -> tuple[NDArray[np.int_], NDArray[np.int_], Array]:
@@ -158,51 +103,6 @@ def lift_rows() -> tuple[Array, Array]:
     G = (w[:, None] * A[:, r, c].T) / 4.0
     c0 = w * (r == c) / 4.0
     return G, c0
-
-
-def vee_of_rt(R: Array) -> Array:
-    """``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec, skew part only).
-
-    ``(R^T X)_ab = sum_c R_ca X_cb``; vee of the skew part of M is
-    ``1/2 (M_21 - M_12, M_02 - M_20, M_10 - M_01)``.
-    """
-    S = np.zeros((3, 3, 3))  # S[row, a, b]: coefficient of M_ab in vee(M)[row]
-    for row, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):
-        S[row, a, b] += 0.5
-        S[row, b, a] -= 0.5
-    # V[row, c, b] = sum_a S[row, a, b] R[c, a]
-    V = np.einsum("rab,...ca->...rcb", S, R)
-    return V.reshape(R.shape[:-2] + (3, 9))
-
-
-@dataclass(frozen=True)
-class StepData:
-    """Numerical data of one MPC step (the values of the reference's cvxpy parameters).
-
-    Shapes: ``p0 (n, 3)``; ``pbar (H, n, 3)`` nominal positions of stages 1..H; ``R (H+1, n, 3,
-    3)`` nominal attitudes of stages 0..H; ``c (H, n, 3)``, ``t (H, n)`` vee and trace of
-    ``Rbar_k^T Rbar_{k+1}``; ``vbar (H, n, 3)``; ``d (H, n, 3)`` ``= eps Rbar_k vbar_k``;
-    ``lin (H, n, 9)``, ``J (H, m, 3, 3)``, ``K (H, m, 3, 9)``, ``r (H, m, 3)`` the bearing model
-    of stages 1..H (:func:`~trajopt.controllers.convex.bearing_model_data`, neighbours folded in
-    for ``coupling="agent"``); ``gq (H, q, 3)`` separation directions, ``dsafe``; ``LM (3m, 3m)``
-    factor of the terminal cost (``None`` without one); ``rho`` the position trust radius.
-    """
-
-    p0: Array
-    pbar: Array
-    rho: float
-    R: Array
-    c: Array
-    t: Array
-    vbar: Array
-    d: Array
-    lin: Array
-    J: Array
-    K: Array
-    r: Array
-    gq: Array | None
-    dsafe: float
-    LM: Array | None
 
 
 class _Pattern:
@@ -288,157 +188,49 @@ class _Pattern:
         return sp.csc_matrix((data, self.indices.copy(), self.indptr.copy()), shape=self.shape)
 
 
-class _Value:
-    """Holds a solution block, like a cvxpy Variable's ``.value``."""
-
-    def __init__(self) -> None:
-        self.value: Array | None = None
-
-
-class SolverStats:
-    """Clarabel's iteration count and solve time of the last attempt (cvxpy's names)."""
-
-    def __init__(self, num_iters: int | None = None, solve_time: float | None = None) -> None:
-        self.num_iters = num_iters
-        self.solve_time = solve_time
-
-
-def separation_price(penalty: float, d_safe: float) -> float:
-    """Price per unit length of the separation slack: ``penalty`` per unit of violation relative
-    to ``d_safe`` (so the exact penalty stays exact at every formation scale); ``penalty`` itself
-    when ``d_safe = 0`` (``safety=0``: the constraint only keeps pairs from swapping sides)."""
-    return float(penalty) / d_safe if d_safe > 0 else float(penalty)
-
-
-class ConicProblem:
-    """The assembled conic program and its persistent Clarabel solver.
-
-    :meth:`solve` takes Clarabel settings as keyword arguments (the reference passes the same
-    dictionaries to cvxpy) and sets :attr:`status` (cvxpy's words, :data:`STATUS_MAP`),
-    :attr:`x`, :attr:`value` (objective including the constant) and :attr:`solver_stats`.
-    """
-
-    def __init__(self, program: FastProgram) -> None:
-        self._program = program
-        self._solver: Any = None
-        self._opts: dict[str, Any] | None = None
-        self.status: str | None = None
-        self.value: float | None = None
-        self.value_dual: float | None = None
-        self.x: Array | None = None
-        self.solver_stats: SolverStats | None = None
-        self.solver_word: str | None = None  # Clarabel's own status word of the last solve
-        self.wall_time = float("nan")
-
-    def is_dcp(self, dpp: bool = False) -> bool:
-        """True: the program is convex by construction (``P`` a sum of PSD Gram and weight blocks,
-        convex cones) and, like a DPP program, changes only numerically between solves (fixed
-        pattern). Kept under cvxpy's name so that code written for either backend runs."""
-        return self._program.finalized
-
-    def solve(self, **settings: Any) -> float | None:
-        """Solve with the current data; ``settings`` override :data:`BASE_SETTINGS`."""
-        import clarabel
-
-        prog = self._program
-        opts = {**BASE_SETTINGS, **settings}
-        self.status, self.value, self.x = None, None, None
-        self.value_dual = None
-        self.solver_stats = None
-        self.solver_word = None
-        t0 = time.perf_counter()
-        try:
-            old = self._opts
-            fresh = (
-                self._solver is None
-                or old is None
-                or any(opts.get(k) != old.get(k) for k in _IMMUTABLE_SETTINGS)
-                or not self._solver.is_data_update_allowed()
-            )
-            st = None
-            if fresh or opts != old:
-                st = clarabel.DefaultSettings()
-                for k, v in opts.items():
-                    setattr(st, k, v)
-            if fresh:
-                self._solver = None
-                self._solver = clarabel.DefaultSolver(
-                    prog.P_matrix(), prog.q, prog.A_matrix(), prog.b, prog.cones, st
-                )
-            elif st is not None:
-                self._solver.update(P=prog.P_data, q=prog.q, A=prog.A_data, b=prog.b, settings=st)
-            else:
-                self._solver.update(P=prog.P_data, q=prog.q, A=prog.A_data, b=prog.b)
-            self._opts = opts
-            sol = self._solver.solve()
-        except BaseException as exc:  # a Rust panic surfaces as pyo3's PanicException
-            if not recordable_error(exc):
-                raise
-            self._solver, self._opts = None, None
-            if isinstance(exc, Exception):
-                raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
-            raise SolverError(f"Clarabel panicked: {exc}") from None
-        word = status_word(sol.status)
-        self.solver_word = word
-        self.status = STATUS_MAP.get(word, "solver_error")
-        self.solver_stats = SolverStats(int(sol.iterations), float(sol.solve_time))
-        self.wall_time = time.perf_counter() - t0
-        if self.status in ("optimal", "optimal_inaccurate"):
-            self.x = np.asarray(sol.x, dtype=float)
-            self.value = prog.objective(self.x)
-            self.value_dual = float(sol.obj_val_dual) + prog.const
-        return self.value
-
-
-class FastProgram:
+class ClarabelBackend:
     """ConvexMPC's program in Clarabel's standard form with a fixed sparsity pattern.
 
-    Built from the scenario structure and the controller's options; :meth:`fill` sets the values
-    of one step from a :class:`StepData`. Variable layout (stage ``k = 0..H-1`` holds stage
-    ``k + 1``, block ``b = k n + i``): ``vec(X)`` 9 per block (row-major), ``v``, ``omega``,
-    ``p`` 3 per block, the separation slacks ``sigma`` (H per pair), then
+    Built from a :class:`~.model.ProgramSpec`; :meth:`fill` sets one step's numbers and
+    :meth:`solve` runs the persistent Clarabel solver on them (in-place data update when the
+    settings allow it). Variable layout (stage ``k = 0..H-1`` holds stage ``k + 1``, block
+    ``b = k n + i``): ``vec(X)`` 9 per block (row-major), ``v``, ``omega``, ``p`` 3 per block, the
+    separation slacks ``sigma`` (H per pair), then the bearing residuals ``y`` (``residuals=
+    "aux"``, 3 per edge and stage) or, with ``residuals="gram"`` and a terminal cost, the terminal
+    error ``e`` (3 per edge).
 
-    * ``residuals="aux"`` (default): the bearing residuals ``y = r - D x`` (3 per edge and stage)
-      as variables, with cost ``1/2 |y|^2`` (plus ``1/2 y_H^T LM LM^T y_H`` for the terminal
-      cost, ``e_H = -y_H``): ``P`` is diagonal but for the terminal block, and the KKT system
-      stays as sparse as the graph;
-    * ``residuals="gram"``: ``P = D^T D`` on the original variables (fewer variables, denser
-      ``P``), and the terminal error ``e`` (3m) as in the reference.
+    Examples
+    --------
+    >>> from trajopt import scenario as S
+    >>> from trajopt.controllers import ConvexMPC
+    >>> sc = S.paper_rigid(0)
+    >>> c = ConvexMPC(horizon=1)
+    >>> c.reset(sc)
+    >>> prog = c.program
+    >>> type(prog).__name__, prog.nx, prog.nrows, prog.kkt_matrix().shape
+    ('ClarabelBackend', 207, 347, (554, 554))
     """
 
-    def __init__(
-        self,
-        n: int,
-        edges: NDArray[np.int_],
-        pairs: NDArray[np.int_],
-        horizon: int,
-        eps: float,
-        W1: Array,
-        W2: Array,
-        v_max: float,
-        omega_max: float,
-        cos_floor: float,
-        bearing_model: str,
-        coupling: str,
-        terminal: str | None,
-        fix_positions: bool,
-        separation_penalty: float,
-        residuals: str = "aux",
-    ) -> None:
+    def __init__(self, spec: ProgramSpec, residuals: str = "aux") -> None:
         import clarabel
 
         if residuals not in ("aux", "gram"):
             raise InputError(f"residuals must be 'aux' or 'gram', got {residuals!r}")
-        self.finalized = False
-        H = int(horizon)
+        n, edges, pairs = spec.n, spec.edges, spec.pairs
+        v_max, omega_max = spec.v_max, spec.omega_max
+        bearing_model, coupling, terminal = spec.bearing_model, spec.coupling, spec.terminal
+        fix_positions = spec.fix_positions
+        W1, W2 = spec.W1, spec.W2
+        self.spec = spec
+        H = int(spec.horizon)
         m = len(edges)
         npq = len(pairs)
         nb = H * n
         aux = residuals == "aux"
         self.residuals = residuals
         self.n, self.m, self.H, self.npairs = n, m, H, npq
-        self.eps = float(eps)
-        self.cos_floor = float(cos_floor)
+        self.eps = float(spec.eps)
+        self.cos_floor = float(spec.cos_floor)
         self.bearing_model, self.coupling, self.terminal = bearing_model, coupling, terminal
         self.edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         self.pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -585,10 +377,12 @@ class FastProgram:
         self._P = Pm
         q0 = np.zeros(nx)
         self._iS = iS
-        self._separation_penalty = float(separation_penalty)
+        self._separation_penalty = float(spec.separation_penalty)
         self._q0 = q0
         self._eye_y = np.eye(3 * m)
-        # current data
+        self._solver: Any = None
+        self._opts: dict[str, Any] | None = None
+        self.data: StepData | None = None
         self.P_data = Pm.base.copy()
         self.A_data = A.base.copy()
         self.q = q0.copy()
@@ -596,16 +390,14 @@ class FastProgram:
         self.const = 0.0
         self._D: Array | None = None  # last residual data D (H, m, 3, L) and r (H, m, 3)
         self._r: Array | None = None
-        self.prob = ConicProblem(self)
-        # the last solution, shaped like the reference's variables: v, w, p (H, 3n), X (H, n, 3, 3)
-        self.v, self.w, self.p, self.X = _Value(), _Value(), _Value(), _Value()
-        self.finalized = True
 
     # ------------------------------------------------------------------ data
     def P_matrix(self) -> sp.csc_matrix:
+        """``P`` of the filled program (upper triangle)."""
         return self._P.matrix(self.P_data)
 
     def A_matrix(self) -> sp.csc_matrix:
+        """``A`` of the filled program."""
         return self._A.matrix(self.A_data)
 
     def kkt_matrix(self) -> sp.csc_matrix:
@@ -613,10 +405,9 @@ class FastProgram:
 
         Clarabel factorises ``[[P + sigma I, A^T], [A, -H_s]]`` at every iteration, with
         ``H_s`` block diagonal by cone: diagonal for the zero and nonnegative cones, a dense
-        10 x 10 block (the Nesterov-Todd scaling) for each ``PSDTriangleConeT(4)`` (Clarabel's
-        documentation, "KKT system"). The values returned here are not the solver's: ones on
-        the fixed patterns of ``P`` and ``A`` (so that no entry cancels, whatever this step's
-        numbers), a diagonally dominant ``P`` block and ``-(I + 0.1 J)`` per PSD block (``J`` all
+        10 x 10 block (the Nesterov-Todd scaling) for each ``PSDTriangleConeT(4)``. The values
+        are not the solver's: ones on the fixed patterns of ``P`` and ``A`` (so that no entry
+        cancels), a diagonally dominant ``P`` block and ``-(I + 0.1 J)`` per PSD block (``J`` all
         ones), so that the matrix is quasi-definite; the pattern, hence the fill and the work of
         a factorisation under a given ordering, is the solver's.
         """
@@ -633,6 +424,7 @@ class FastProgram:
 
     def fill(self, d: StepData) -> None:
         """Set ``P, q, A, b`` and the objective constant from one step's data (vectorised)."""
+        self.data = d
         H, n, eps = self.H, self.n, self.eps
         aux, lqr = self.residuals == "aux", self.terminal == "lqr"
         rows = self.rows
@@ -680,7 +472,7 @@ class FastProgram:
         # ---- P, q, constant
         q = self._q0.copy()
         q[self._iX.ravel()] += d.lin.ravel()
-        if self.npairs:  # price per unit length: relative to d_safe (see convex.SEPARATION_PENALTY)
+        if self.npairs:  # price per unit length, relative to the radius (model.SEPARATION_PENALTY)
             q[self._iS.ravel()] = separation_price(self._separation_penalty, d.dsafe)
         if aux:
             p_vals = [self._eye_y + d.LM @ d.LM.T] if lqr else []
@@ -695,14 +487,70 @@ class FastProgram:
         self.P_data = self._P.fill(p_vals)
         self.q = q
 
-    # ------------------------------------------------------------------ solution
-    def objective(self, x: Array) -> float:
-        """``1/2 x^T P x + q^T x + const`` with the current data (P stored upper-triangular).
+    # ------------------------------------------------------------------ solve
+    def solve(self, settings: Mapping[str, Any]) -> Attempt:
+        """Solve the filled program; ``settings`` (Clarabel's names) override
+        :data:`BASE_SETTINGS`. An exception inside Clarabel (a Rust panic included) drops the
+        solver, so that the next solve sets up a fresh one, and is raised as
+        :class:`SolverError`."""
+        import clarabel
 
-        With ``residuals="aux"`` the residual variables are recomputed from the other blocks
-        first (``y = r - D x``), so that the value is the reference's objective at the other
-        blocks even when ``x`` is not the solver's (e.g. with rounded attitudes).
-        """
+        opts = {**BASE_SETTINGS, **settings}
+        try:
+            old = self._opts
+            fresh = (
+                self._solver is None
+                or old is None
+                or any(opts.get(k) != old.get(k) for k in _IMMUTABLE_SETTINGS)
+                or not self._solver.is_data_update_allowed()
+            )
+            st = None
+            if fresh or opts != old:
+                st = clarabel.DefaultSettings()
+                for k, v in opts.items():
+                    setattr(st, k, v)
+            if fresh:
+                self._solver = None
+                self._solver = clarabel.DefaultSolver(
+                    self.P_matrix(), self.q, self.A_matrix(), self.b, self.cones, st
+                )
+            elif st is not None:
+                self._solver.update(P=self.P_data, q=self.q, A=self.A_data, b=self.b, settings=st)
+            else:
+                self._solver.update(P=self.P_data, q=self.q, A=self.A_data, b=self.b)
+            self._opts = opts
+            sol = self._solver.solve()
+        except BaseException as exc:  # a Rust panic surfaces as pyo3's PanicException
+            if not recordable_error(exc):
+                raise
+            self._solver, self._opts = None, None
+            if isinstance(exc, Exception):
+                raise SolverError(f"Clarabel: {type(exc).__name__}: {exc}") from None
+            raise SolverError(f"Clarabel panicked: {exc}") from None
+        word = status_word(sol.status)
+        status = STATUS_MAP.get(word, "solver_error")
+        plan = objective = None
+        if status in ("optimal", "optimal_inaccurate"):
+            x = np.asarray(sol.x, dtype=float)
+            plan = self.plan_of(x)
+            objective = self._objective_x(x)
+        return Attempt(
+            status=status,
+            solver_word=word,
+            iterations=int(sol.iterations),
+            solve_time=float(sol.solve_time),
+            plan=plan,
+            objective=objective,
+        )
+
+    # ------------------------------------------------------------------ points
+    def objective(self, plan: Plan) -> float:
+        """The objective of a point (residuals and terminal error recomputed from it)."""
+        return self._objective_x(self.assemble(plan))
+
+    def _objective_x(self, x: Array) -> float:
+        """``1/2 x^T P x + q^T x + const`` with the current data (P stored upper-triangular),
+        the residual variables recomputed from the other blocks first (``y = r - D x``)."""
         if self.residuals == "aux":
             x = self._with_residuals(x)
         Pu = self.P_matrix()
@@ -719,7 +567,7 @@ class FastProgram:
         return y
 
     def split(self, x: Array) -> dict[str, Array]:
-        """Blocks of a solution vector: ``X (H, n, 3, 3)``, ``v, w, p (H, n, 3)``,
+        """Blocks of a variable vector: ``X (H, n, 3, 3)``, ``v, w, p (H, n, 3)``,
         ``sigma (H * pairs,)`` and the bearing residuals ``y = r - D x (H, m, 3)``."""
         H, n, m = self.H, self.n, self.m
         o = self.offsets
@@ -737,30 +585,28 @@ class FastProgram:
             "y": y,
         }
 
-    def store(self, x: Array | None) -> None:
-        """Set :attr:`v`, :attr:`w`, :attr:`p` (``(H, 3n)``) and :attr:`X` from a solution
-        (``None``: no solution, every value ``None``)."""
-        if x is None:
-            self.v.value = self.w.value = self.p.value = self.X.value = None
-            return
-        blocks = self.split(x)
-        H, n = self.H, self.n
-        self.v.value = blocks["v"].reshape(H, 3 * n)
-        self.w.value = blocks["w"].reshape(H, 3 * n)
-        self.p.value = blocks["p"].reshape(H, 3 * n)
-        self.X.value = blocks["X"]
+    def plan_of(self, x: Array) -> Plan:
+        """The :class:`~.model.Plan` of a variable vector (copies)."""
+        b = self.split(x)
+        return Plan(
+            v=b["v"].copy(), omega=b["w"].copy(), p=b["p"].copy(), X=b["X"].copy(),
+            sigma=b["sigma"].copy(),
+        )  # fmt: skip
 
-    def assemble(self, X: Array, v: Array, w: Array, p: Array, sigma: Array | None = None) -> Array:
-        """The variable vector of given blocks (``X (H, n, 3, 3)``, ``v, w, p (H, n, 3)``,
-        ``sigma (H * pairs,)``); residuals and the terminal error are computed from them."""
+    def assemble(self, plan: Plan) -> Array:
+        """The variable vector of a point; residuals and the terminal error are computed from it,
+        and the slacks too when ``plan.sigma`` is ``None``."""
         x = np.zeros(self.nx)
         o = self.offsets
         nb = self.H * self.n
-        x[o["X"] : o["X"] + 9 * nb] = np.reshape(X, -1)
-        x[o["v"] : o["v"] + 3 * nb] = np.reshape(v, -1)
-        x[o["w"] : o["w"] + 3 * nb] = np.reshape(w, -1)
-        x[o["p"] : o["p"] + 3 * nb] = np.reshape(p, -1)
-        if sigma is not None:
+        x[o["X"] : o["X"] + 9 * nb] = np.reshape(plan.X, -1)
+        x[o["v"] : o["v"] + 3 * nb] = np.reshape(plan.v, -1)
+        x[o["w"] : o["w"] + 3 * nb] = np.reshape(plan.omega, -1)
+        x[o["p"] : o["p"] + 3 * nb] = np.reshape(plan.p, -1)
+        sigma = plan.sigma
+        if sigma is None and self.data is not None:
+            sigma = separation_slack(self.data, self.pairs, np.reshape(plan.p, (self.H, self.n, 3)))
+        if sigma is not None and self.npairs:
             x[o["sigma"] : o["sigma"] + self.H * self.npairs] = np.reshape(sigma, -1)
         if self.residuals == "aux":
             return self._with_residuals(x)
@@ -769,9 +615,10 @@ class FastProgram:
             x[o["e"] : o["e"] + 3 * self.m] = self.b[r] - self.A_matrix()[r] @ x
         return x
 
-    def violation(self, x: Array) -> dict[str, float]:
-        """Largest violation of each cone by ``x``: ``|A x - b|`` on the equalities, the
+    def violations(self, plan: Plan) -> dict[str, float]:
+        """Largest violation of each cone by a point: ``|A x - b|`` on the equalities, the
         negative part of ``b - A x`` on the inequalities, of ``lambda_min(L(X))`` on the LMIs."""
+        x = self.assemble(plan)
         s = self.b - self.A_matrix() @ x
         n_zero = sum(len(r.ravel()) for k, r in self.rows.items() if k in _ZERO_ROWS)
         psd = self.rows["psd"].ravel()
@@ -781,17 +628,10 @@ class FastProgram:
         S[:, zr, c] = sv
         S[:, c, zr] = sv
         return {
-            "zero": float(np.abs(s[:n_zero]).max(initial=0.0)),
-            "nonneg": float(np.maximum(-s[n_zero : psd[0]], 0.0).max(initial=0.0)),
+            "equality": float(np.abs(s[:n_zero]).max(initial=0.0)),
+            "inequality": float(np.maximum(-s[n_zero : psd[0]], 0.0).max(initial=0.0)),
             "psd": float(np.maximum(-np.linalg.eigvalsh(S)[:, 0], 0.0).max(initial=0.0)),
         }
 
-    def with_attitudes(self, x: Array, X: Array) -> Array:
-        """A copy of ``x`` with the attitude block replaced by ``X (H, n, 3, 3)``."""
-        y = x.copy()
-        o = self.offsets["X"]
-        y[o : o + 9 * self.H * self.n] = X.reshape(-1)
-        return y
 
-
-__all__ = ["ConicProblem", "FastProgram", "StepData", "lift_rows", "svec_weights", "vee_of_rt"]
+__all__ = ["BASE_SETTINGS", "ClarabelBackend", "SolverError", "lift_rows", "svec_weights"]

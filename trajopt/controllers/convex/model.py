@@ -1,0 +1,340 @@
+"""The convex model of the horizon problem that :class:`ConvexMPC` solves at every step.
+
+Everything here is backend-independent numerics (``docs/formulation.md``, section 10): the
+program's structure (:class:`ProgramSpec`), one step's numerical data (:class:`StepData`) about the
+nominal trajectory (:func:`nominal_rollout`), the convex bearing model (:func:`bearing_model_data`),
+the plan a backend returns (:class:`Plan`) and the tightness measures of its lifted attitudes
+(:func:`tightness`). A backend (:mod:`.backend`) turns a spec and step data into a program and
+solves it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import InputError
+from trajopt.formation import relative_directions
+from trajopt.lie import hat, vee
+from trajopt.lift import lift_of, project
+from trajopt.simulate import plant_step
+
+Array = np.ndarray
+
+#: Relative eigenvalue threshold for the numerical rank of a lifted attitude Z (an interior-point
+#: solution keeps eigenvalues of order sqrt(tolerance) ~ 1e-5 on a rank-one face).
+RANK_TOL = 1e-4
+#: Price of a violated separation per unit of violation relative to the radius (exact penalty):
+#: high enough that the slack stays zero whenever the rows can be met, low enough that the
+#: interior-point solver does not need retries.
+SEPARATION_PENALTY = 30.0
+#: Largest per-step rotation angle (rad) of the trust region when omega is unbounded.
+TRUST_ANGLE_CAP = np.pi / 2
+
+BEARING_MODELS = ("coupled", "joint", "split")
+COUPLINGS = ("joint", "agent")
+
+
+@dataclass(frozen=True, eq=False)
+class ProgramSpec:
+    """The structure of ConvexMPC's program: everything a backend builds once.
+
+    Two specs with equal :meth:`key` give the same program up to the numbers of a step
+    (:class:`StepData`). ``pairs (q, 2)`` are the guarded pairs, ``cos_floor`` the right-hand side
+    of the per-step rotation trust region (:func:`cos_floor`).
+    """
+
+    n: int
+    edges: NDArray[np.int_]
+    pairs: NDArray[np.int_]
+    horizon: int
+    eps: float
+    W1: Array
+    W2: Array
+    v_max: float
+    omega_max: float
+    cos_floor: float
+    bearing_model: str = "coupled"
+    coupling: str = "joint"
+    terminal: str | None = None
+    fix_positions: bool = False
+    separation_penalty: float = SEPARATION_PENALTY
+
+    @property
+    def m(self) -> int:
+        """Number of edges."""
+        return len(self.edges)
+
+    def key(self) -> tuple:
+        """A hashable summary: equal keys, same program structure and constants."""
+        return (
+            self.n,
+            np.asarray(self.edges).tobytes(),
+            np.asarray(self.pairs).tobytes(),
+            self.horizon,
+            self.eps,
+            np.asarray(self.W1).tobytes(),
+            np.asarray(self.W2).tobytes(),
+            self.v_max,
+            self.omega_max,
+            self.cos_floor,
+            self.bearing_model,
+            self.coupling,
+            self.terminal,
+            self.fix_positions,
+            self.separation_penalty,
+        )
+
+
+@dataclass(frozen=True)
+class StepData:
+    """Numerical data of one MPC step (the values of the reference's cvxpy parameters).
+
+    Shapes: ``p0 (n, 3)``; ``pbar (H, n, 3)`` nominal positions of stages 1..H; ``R (H+1, n, 3,
+    3)`` nominal attitudes of stages 0..H; ``c (H, n, 3)``, ``t (H, n)`` vee and trace of
+    ``Rbar_k^T Rbar_{k+1}``; ``vbar (H, n, 3)``; ``d (H, n, 3)`` ``= eps Rbar_k vbar_k``;
+    ``lin (H, n, 9)``, ``J (H, m, 3, 3)``, ``K (H, m, 3, 9)``, ``r (H, m, 3)`` the bearing model
+    of stages 1..H (:func:`bearing_model_data`, neighbours folded in for ``coupling="agent"``);
+    ``gq (H, q, 3)`` separation directions, ``dsafe`` the separation radius; ``LM (3m, 3m)``
+    factor of the terminal cost (``None`` without one); ``rho`` the position trust radius.
+    """
+
+    p0: Array
+    pbar: Array
+    rho: float
+    R: Array
+    c: Array
+    t: Array
+    vbar: Array
+    d: Array
+    lin: Array
+    J: Array
+    K: Array
+    r: Array
+    gq: Array | None
+    dsafe: float
+    LM: Array | None
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A point of the program: inputs ``v, omega (H, n, 3)``, positions ``p (H, n, 3)`` and
+    lifted attitudes ``X (H, n, 3, 3)`` of stages 1..H, and the separation slacks
+    ``sigma (H q,)`` (``None``: the least slack the positions need, :func:`separation_slack`)."""
+
+    v: Array
+    omega: Array
+    p: Array
+    X: Array
+    sigma: Array | None = None
+
+    def with_attitudes(self, X: Array) -> Plan:
+        """The same point with the lifted attitudes replaced by ``X``."""
+        return replace(self, X=np.asarray(X, dtype=float))
+
+
+def nominal_rollout(
+    positions: Array, rotations: Array, v: Array, omega: Array, eps: float
+) -> tuple[Array, Array]:
+    """Roll the exact plant from the current state under planned inputs ``(H, n, 3)``.
+
+    Returns positions ``(H+1, n, 3)`` and rotations ``(H+1, n, 3, 3)``, stage 0 the current state.
+    """
+    H = v.shape[0]
+    P = np.empty((H + 1,) + positions.shape)
+    R = np.empty((H + 1,) + rotations.shape)
+    P[0], R[0] = positions, rotations
+    for k in range(H):
+        P[k + 1], R[k + 1] = plant_step(P[k], R[k], v[k], omega[k], eps)
+    return P, R
+
+
+def cos_floor(step: float, omega_max: float) -> float:
+    """Right-hand side ``1 + 2 cos(theta_max)`` of the per-step trust region on
+    ``tr(X_k^T X_{k+1})``: ``theta_max = eps sqrt(3) omega_max``, the largest angle one bounded
+    step turns, capped at :data:`TRUST_ANGLE_CAP`."""
+    theta_max = min(step * np.sqrt(3.0) * omega_max, TRUST_ANGLE_CAP)
+    return 1.0 + 2.0 * float(np.cos(theta_max))
+
+
+def separation_price(penalty: float, d_safe: float) -> float:
+    """Price per unit length of the separation slack: ``penalty`` per unit of violation relative
+    to ``d_safe`` (so the exact penalty stays exact at every formation scale); ``penalty`` itself
+    when ``d_safe = 0`` (the rows then only keep pairs from swapping sides)."""
+    return float(penalty) / d_safe if d_safe > 0 else float(penalty)
+
+
+def separation_slack(data: StepData, pairs: NDArray[np.int_], p: Array) -> Array:
+    """The least slacks ``sigma (H q,)`` with which positions ``p (H, n, 3)`` meet the separation
+    rows ``gq^T (p_i - p_j) >= dsafe - sigma``."""
+    if data.gq is None or not len(pairs):
+        return np.zeros(0)
+    gap = np.einsum("kqa,kqa->kq", data.gq, p[:, pairs[:, 0]] - p[:, pairs[:, 1]])
+    return np.maximum(data.dsafe - gap, 0.0).reshape(-1)
+
+
+def vee_of_rt(R: Array) -> Array:
+    """``V (..., 3, 9)`` with ``vee(R^T X) = V @ vec(X)`` (row-major vec, skew part only).
+
+    ``(R^T X)_ab = sum_c R_ca X_cb``; vee of the skew part of M is
+    ``1/2 (M_21 - M_12, M_02 - M_20, M_10 - M_01)``.
+    """
+    S = np.zeros((3, 3, 3))  # S[row, a, b]: coefficient of M_ab in vee(M)[row]
+    for row, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):
+        S[row, a, b] += 0.5
+        S[row, b, a] -= 0.5
+    V = np.einsum("rab,...ca->...rcb", S, R)
+    return V.reshape(R.shape[:-2] + (3, 9))
+
+
+def bearing_model_data(
+    model: str, P: Array, R: Array, edges: NDArray[np.int_], desired: Array, n: int
+) -> tuple[Array, Array, Array, Array]:
+    """Data of the convex bearing model per stage (``docs/formulation.md``, section 10.2).
+
+    The model is ``sum_i <lin_i, vec(X_i)> + 1/2 sum_e |r_e - J_e (p_i - p_j) - K_e vec(X_i)|^2``
+    about nominal positions ``P (H, n, 3)`` and attitudes ``R (H, n, 3, 3)``, with
+    ``gbar, dbar`` the nominal directions and lengths, ``bbar = Rbar_i^T gbar``,
+    ``rbar = b* - bbar`` and ``J = Rbar_i^T P(gbar) / dbar`` (so ``J (pbar_i - pbar_j) = 0``):
+
+    * ``"coupled"`` (default): the paper's alignment ``-<gbar b*^T, X_i>`` (eq. (11)), linear in
+      X, plus the Gauss-Newton model of the residual in tangent coordinates,
+      ``1/2 |rbar - J dp - hat(bbar) dtheta|^2`` with ``dtheta = vee(Rbar_i^T X_i)``, minus its
+      linear term in ``dtheta`` (the alignment already carries that gradient);
+    * ``"joint"``: Gauss-Newton in X itself, ``1/2 |b* - X_i^T gbar - J dp|^2``;
+    * ``"split"``: alignment for X, Gauss-Newton ``1/2 |rbar - J dp|^2`` for p, no coupling.
+
+    Returns
+    -------
+    lin (H, n, 9), J (H, m, 3, 3), K (H, m, 3, 9), r (H, m, 3)
+    """
+    g, dist = relative_directions(P, edges)  # (H, m, 3), (H, m)
+    Ri = R[:, edges[:, 0]]  # nominal attitude of the measuring agent
+    proj = np.eye(3) - g[..., :, None] * g[..., None, :]
+    J = np.einsum("keba,kebc->keac", Ri, proj) / dist[..., None, None]
+    bbar = np.einsum("keba,keb->kea", Ri, g)
+    H, m = g.shape[:2]
+    C = np.zeros((H, n, 3, 3))  # alignment cost matrices of eq. (11)
+    np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * desired[None, :, None, :])
+    lin = -C.reshape(H, n, 9)
+    K = np.zeros((H, m, 3, 9))
+    r = desired - bbar
+    if model == "joint":
+        # X^T g = G vec(X): (X^T g)_b = sum_c X_cb g_c
+        for b in range(3):
+            for c in range(3):
+                K[..., b, 3 * c + b] = g[..., c]
+        r = np.broadcast_to(desired, g.shape).copy()
+        lin = np.zeros_like(lin)
+    elif model == "coupled":
+        K = np.einsum("keab,kebc->keac", hat(bbar), vee_of_rt(Ri))
+        corr = np.einsum("keca,kec->kea", K, r)  # K^T rbar: the duplicated gradient
+        np.add.at(lin, (slice(None), edges[:, 0]), corr)
+    elif model != "split":
+        raise InputError(f"unknown bearing model {model!r}")
+    return lin, J, K, r
+
+
+def step_data(
+    spec: ProgramSpec,
+    desired: Array,
+    positions: Array,
+    P: Array,
+    R: Array,
+    vbar: Array,
+    rho: float,
+    dsafe: float,
+    terminal_matrix: Callable[[Array, Array], Array] | None = None,
+) -> StepData:
+    """One step's :class:`StepData` about the nominal ``P (H+1, n, 3)``, ``R (H+1, n, 3, 3)``
+    rolled out under ``vbar (H, n, 3)`` from the current ``positions``.
+
+    ``terminal_matrix(P_H, R_H)`` gives the terminal weight ``M`` (``terminal="lqr"``).
+    """
+    eps = spec.eps
+    Rk, Rk1 = R[:-1], R[1:]  # stage k and k + 1
+    rel = np.swapaxes(Rk, -1, -2) @ Rk1
+    lin, J, K, r = bearing_model_data(spec.bearing_model, P[1:], R[1:], spec.edges, desired, spec.n)
+    if spec.coupling == "agent":  # fold the held neighbour into the residual
+        r = r + np.einsum("keab,keb->kea", J, P[1:][:, spec.edges[:, 1]])
+    pairs = spec.pairs
+    # stage k + 1 is separated along the nominal direction of stage k: at the first stage that
+    # is the current direction, so holding still (v = 0) meets the constraint
+    gq = relative_directions(P[:-1], pairs)[0] if len(pairs) else None
+    LM = None
+    if spec.terminal == "lqr":
+        if terminal_matrix is None:
+            raise InputError("terminal='lqr' needs the terminal cost matrix")
+        M = terminal_matrix(P[-1], R[-1])
+        lam, V = np.linalg.eigh(0.5 * (M + M.T))
+        LM = V * np.sqrt(np.clip(lam, 0.0, None))
+    return StepData(
+        p0=np.asarray(positions, dtype=float),
+        pbar=P[1:],
+        rho=float(rho),
+        R=R,
+        c=vee(rel),
+        t=np.trace(rel, axis1=-2, axis2=-1),
+        vbar=vbar,
+        d=eps * np.einsum("knab,knb->kna", Rk, vbar),
+        lin=lin,
+        J=J,
+        K=K,
+        r=r,
+        gq=gq,
+        dsafe=float(dsafe),
+        LM=LM,
+    )
+
+
+def tightness(plan: Plan, objective: Callable[[Plan], float], value: float) -> dict[str, Any]:
+    """How far a plan's lifted attitudes are from SO(3), and what rounding them costs.
+
+    ``so3_distance = max |sigma(X) - 1|``; ``lift_rank_max`` the largest numerical rank of
+    ``Z = L(X)`` (:data:`RANK_TOL`); ``lift_eigengap_min``; ``rounding_gap`` the objective with
+    every ``Z`` replaced by its top eigenvector's ``eta eta^T`` (a rotation, Lemma 1), everything
+    else kept (the dynamics rows are not re-solved), minus the plan's objective ``value``.
+    """
+    X = plan.X
+    Z = lift_of(X)
+    Z = 0.5 * (Z + np.swapaxes(Z, -1, -2))
+    sv = np.linalg.svd(X, compute_uv=False)  # (H, n, 3)
+    lam, V = np.linalg.eigh(Z)
+    top = np.maximum(lam[..., -1:], 1e-300)
+    rank = np.sum(lam > RANK_TOL * top, axis=-1)
+    gap = lam[..., -1] - lam[..., -2]
+    eta = V[..., :, -1]
+    Zr = eta[..., :, None] * eta[..., None, :]
+    rounded = objective(plan.with_attitudes(project(Zr)))
+    return {
+        "so3_distance": float(np.max(np.abs(sv - 1.0))),
+        "singular_values_min": float(sv.min()),
+        "singular_values": sv.tolist(),
+        "lift_rank_max": int(rank.max()),
+        "lift_eigengap_min": float(gap.min()),
+        "rounding_gap": rounded - value,
+    }
+
+
+__all__ = [
+    "BEARING_MODELS",
+    "COUPLINGS",
+    "RANK_TOL",
+    "SEPARATION_PENALTY",
+    "TRUST_ANGLE_CAP",
+    "Plan",
+    "ProgramSpec",
+    "StepData",
+    "bearing_model_data",
+    "cos_floor",
+    "nominal_rollout",
+    "separation_price",
+    "separation_slack",
+    "step_data",
+    "tightness",
+    "vee_of_rt",
+]

@@ -1,0 +1,376 @@
+"""ConvexMPC: the horizon MPC in the lifted space with the conv(SO(3)) LMI (paper Section IV).
+
+At every step one convex program (one sequential-convex-programming iteration) about a nominal
+trajectory, the previous plan shifted by one stage and rolled out on the exact plant; each
+agent's attitude at each stage is a point ``X = A(Z)`` of conv(SO(3)) with ``Z >= 0, tr Z = 1``
+(eqs. (26)-(29)). Per stage and agent (``docs/formulation.md`` section 10):
+
+* attitude dynamics in chordal (tangent-space) form, the linearisation of
+  ``vee(X_k^T X_{k+1}) = eps omega_k``, and a per-step trust region on ``tr(X_k^T X_{k+1})``
+  (without it the chordal model lets X jump to a rotation by pi at no cost in omega);
+* position dynamics ``p_{k+1} = p_k + eps R_k v_k`` linearised in ``(R_k, v_k)``;
+* the bearing term of eq. (17) as a convex model (:func:`~.model.bearing_model_data`), by default
+  the paper's alignment ``-<gbar b*^T, X>`` (eq. (11)) plus a Gauss-Newton model of the residual
+  that couples the attitude and position corrections;
+* energy and box bounds; a position trust region; separation rows with an exact penalty; an
+  optional LQR terminal cost.
+
+The program is held and solved by a backend (:mod:`.backend`): ``"fast"`` assembles it directly
+for Clarabel, ``"cvxpy"`` is the DPP reference. The retry loop, the fallback and the tightness
+measures below are the same for every backend.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Literal
+
+import numpy as np
+
+from trajopt.controllers.convex.backend import Attempt, Backend, check_backend, make_backend
+from trajopt.controllers.convex.model import (
+    BEARING_MODELS,
+    COUPLINGS,
+    SEPARATION_PENALTY,
+    Plan,
+    ProgramSpec,
+    StepData,
+    cos_floor,
+    nominal_rollout,
+    step_data,
+    tightness,
+)
+from trajopt.errors import InputError, recordable_error
+from trajopt.formation import guarded_pairs, relative_directions
+from trajopt.lift import lift_of
+from trajopt.scenario import Scenario, check_horizon
+from trajopt.simulate import State
+
+Array = np.ndarray
+
+#: Clarabel settings of every attempt, under ``solver_options`` and the retries. Equilibration
+#: off: it stalls this model short of Clarabel's gap tolerance. QDLDL: Clarabel's "auto" choice
+#: picks multithreaded faer, slower on small machines. Gap tolerances 1e-7: at 1e-8 many steps end
+#: AlmostSolved on the rank-one face of the LMI and pay for a retry, while the optimum moves far
+#: less than the backends' agreement is tested to.
+CLARABEL_SETTINGS: dict[str, Any] = {
+    "equilibrate_enable": False,
+    "direct_solve_method": "qdldl",
+    "tol_gap_abs": 1e-7,
+    "tol_gap_rel": 1e-7,
+}
+#: Safer settings tried in turn when an attempt does not end "optimal" (AlmostSolved: the iterate
+#: converged but the last step lost dual feasibility on the rank-one face of the LMI).
+RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
+    {"static_regularization_constant": 1e-7, "max_iter": 400},
+    {"static_regularization_constant": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7},
+    {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7, "max_step_fraction": 0.9},
+)
+#: Programs with ``N H >= FAER_MIN_NH`` and ``H >= FAER_MIN_H`` factorise with Clarabel's
+#: supernodal faer on one thread instead of QDLDL (faster only on large, long programs).
+FAER_MIN_NH = 600
+FAER_MIN_H = 10
+
+
+def linear_solver_settings(n: int, horizon: int) -> dict[str, Any]:
+    """Clarabel's KKT solver for a program of ``n`` agents and ``horizon`` stages (QDLDL, or faer
+    on one thread for the large ones, :data:`FAER_MIN_NH`); ``solver_options`` override it."""
+    if n * horizon >= FAER_MIN_NH and horizon >= FAER_MIN_H:
+        return {"direct_solve_method": "faer", "max_threads": 1}
+    return {}
+
+
+class ConvexMPC:
+    """Horizon MPC in the lifted space with the conv(SO(3)) LMI (module docstring).
+
+    Parameters
+    ----------
+    horizon : int
+        Number of stages H >= 1.
+    terminal : {None, "lqr"}
+        Optional terminal cost ``1/2 e_H^T M_H e_H``, the cost-to-go after stage H of the
+        Riccati solution of the linearised bearing-error dynamics (the one
+        :class:`~trajopt.controllers.lqr.LQRBaseline` uses).
+    coupling : {"joint", "agent"}
+        ``"joint"``: one centralised program; ``"agent"``: each agent plans with its neighbours'
+        positions held at their nominal values (a decentralised reading of eq. (19)).
+    fix_positions : bool
+        Hold ``v = 0`` (attitude-only problem; with ``horizon=1`` this is Lemma 1 plus dynamics).
+    bearing_model : {"coupled", "joint", "split"}
+        The convex model of the bearing term (``docs/formulation.md`` 10.2).
+    trust_radius : float
+        Every planned position stays within ``trust_radius * (shortest current edge)`` of its
+        nominal, per coordinate: the positions' trust region of the sequential linearisation.
+    safety : float
+        Every guarded pair (:func:`trajopt.formation.guarded_pairs`) is kept at least
+        ``safety * (smallest initial distance)`` apart by the linear row
+        ``gbar^T (p_i - p_j) >= d`` (a lower bound on the distance, so it holds for the plant's
+        next state), imposed with an exact penalty so that the program is always feasible.
+    solver_options : dict, optional
+        Extra Clarabel settings (``clarabel.DefaultSettings`` names, e.g. ``max_iter``).
+    backend : str
+        A registered backend (:func:`~trajopt.controllers.convex.register_backend`): ``"fast"``
+        (the program assembled directly for Clarabel, in-place data updates) or ``"cvxpy"`` (the
+        DPP cvxpy reference). Same model, retries, fallback and ``info`` keys.
+
+    Notes
+    -----
+    Per-step ``info``: ``status`` ("optimal", else the solver's word mapped like cvxpy's),
+    ``solver_status`` (Clarabel's own word of the attempt used), ``attempts``,
+    ``attempt_statuses``, ``attempt_solver_statuses``, ``used_attempt`` (when an earlier
+    ``optimal_inaccurate`` attempt is used), ``iterations``, ``solver_time``, ``wall_time``,
+    ``linear_solver``, ``error`` (only when no attempt is usable), ``fallback``; with a solution
+    also ``objective`` and the tightness measures (:func:`~.model.tightness`).
+
+    Examples
+    --------
+    One step from the initial state of ``paper_rigid(0)``; the first stage of the model is exact,
+    so the planned ``p_1`` is the plant's next position:
+
+    >>> from trajopt import scenario as S
+    >>> from trajopt.simulate import State, plant_step
+    >>> sc = S.paper_rigid(0)
+    >>> c = ConvexMPC(horizon=2)
+    >>> c.reset(sc)
+    >>> v, omega, info = c.step(State(0, sc.positions, sc.rotations))
+    >>> info["status"], v.shape, c.plan.X.shape
+    ('optimal', (7, 3), (2, 7, 3, 3))
+    >>> p1, _ = plant_step(sc.positions, sc.rotations, v, omega, sc.step)
+    >>> bool(np.allclose(c.plan.p[0], p1, atol=1e-6))
+    True
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        horizon: int = 10,
+        terminal: Literal["lqr"] | None = None,
+        coupling: Literal["joint", "agent"] = "joint",
+        fix_positions: bool = False,
+        bearing_model: Literal["coupled", "joint", "split"] = "coupled",
+        trust_radius: float = 0.25,
+        safety: float = 0.3,
+        solver_options: dict[str, Any] | None = None,
+        backend: str = "fast",
+    ) -> None:
+        self.backend = check_backend(backend)
+        if not trust_radius > 0:
+            raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
+        self.trust_radius = float(trust_radius)
+        if not 0 <= safety < 1:
+            raise InputError(f"safety must be in [0, 1), got {safety!r}")
+        self.safety = float(safety)
+        horizon = check_horizon(horizon)
+        if terminal not in (None, "lqr"):
+            raise InputError(f"terminal must be None or 'lqr', got {terminal!r}")
+        if coupling not in COUPLINGS:
+            raise InputError(f"coupling must be 'joint' or 'agent', got {coupling!r}")
+        if bearing_model not in BEARING_MODELS:
+            raise InputError(
+                f"bearing_model must be 'coupled', 'joint' or 'split', got {bearing_model!r}"
+            )
+        self.horizon = int(horizon)
+        self.terminal = terminal
+        self.coupling = coupling
+        self.fix_positions = bool(fix_positions)
+        self.bearing_model = bearing_model
+        self.solver_options = dict(solver_options or {})
+        import clarabel
+
+        known = clarabel.DefaultSettings()
+        for key in self.solver_options:
+            if not hasattr(known, key):
+                raise InputError(f"solver_options: unknown Clarabel setting {key!r}")
+        self.scenario: Scenario | None = None
+        #: The backend holding this controller's program (built by :meth:`reset`).
+        self.program: Backend | None = None
+        #: The last solved plan (``None`` before the first solution and after a fallback).
+        self.plan: Plan | None = None
+        self._key: tuple | None = None
+        self._d_safe = 0.0
+        self._plan_v: Array | None = None  # inputs of the last plan, shifted to the next nominal
+        self._plan_w: Array | None = None
+
+    @property
+    def _program(self) -> Backend | None:
+        """The backend (older name of :attr:`program`)."""
+        return self.program
+
+    # ------------------------------------------------------------------ build
+    def spec(self, s: Scenario) -> ProgramSpec:
+        """The structure of this controller's program on scenario ``s``."""
+        return ProgramSpec(
+            n=s.n,
+            edges=s.edges,
+            pairs=guarded_pairs(s.n, s.edges),
+            horizon=self.horizon,
+            eps=s.step,
+            W1=s.W1,
+            W2=s.W2,
+            v_max=s.v_max,
+            omega_max=s.omega_max,
+            cos_floor=cos_floor(s.step, s.omega_max),
+            bearing_model=self.bearing_model,
+            coupling=self.coupling,
+            terminal=self.terminal,
+            fix_positions=self.fix_positions,
+            separation_penalty=SEPARATION_PENALTY,
+        )
+
+    def reset(self, scenario: Scenario) -> None:
+        """Build the program for ``scenario`` (kept when the structure is unchanged) and clear
+        the plan."""
+        spec = self.spec(scenario)
+        key = spec.key()
+        if self.program is None or key != self._key:
+            self.program = make_backend(self.backend, spec)
+            self._key = key
+        self.scenario = scenario
+        self._d_safe = 0.0
+        pairs = spec.pairs
+        if len(pairs):
+            _, d0 = relative_directions(scenario.positions, pairs)
+            self._d_safe = self.safety * float(d0.min())
+        self.plan = None
+        self._plan_v = None
+        self._plan_w = None
+
+    # ------------------------------------------------------------------ step data
+    def _nominal(self, state: State) -> tuple[Array, Array, Array, Array]:
+        """The shifted previous plan (last input repeated; zero at the first step) rolled out on
+        the exact plant: positions, rotations, ``vbar``, ``omegabar``."""
+        s = self.scenario
+        assert s is not None
+        n, H = s.n, self.horizon
+        if self._plan_v is None or self._plan_w is None:
+            v = np.zeros((H, n, 3))
+            w = np.zeros((H, n, 3))
+        else:
+            v = np.concatenate([self._plan_v[1:], self._plan_v[-1:]])
+            w = np.concatenate([self._plan_w[1:], self._plan_w[-1:]])
+        P, R = nominal_rollout(state.positions, state.rotations, v, w, s.step)
+        return P, R, v, w
+
+    def _step_data(self, state: State, P: Array, R: Array, vbar: Array) -> StepData:
+        """The numerical data of this step's program (the same for every backend)."""
+        s = self.scenario
+        prog = self.program
+        assert s is not None and prog is not None
+        _, d_now = relative_directions(state.positions, s.edges)
+
+        def terminal_matrix(PH: Array, RH: Array) -> Array:
+            from trajopt.controllers.lqr import terminal_cost_matrix
+
+            return terminal_cost_matrix(s, PH, RH)
+
+        return step_data(
+            prog.spec,
+            s.desired_bearings,
+            state.positions,
+            P,
+            R,
+            vbar,
+            rho=self.trust_radius * float(d_now.min()),
+            dsafe=self._d_safe,
+            terminal_matrix=terminal_matrix,
+        )
+
+    # ------------------------------------------------------------------ solve
+    def _solve(self) -> tuple[Attempt | None, dict[str, Any]]:
+        """Solve the filled program, retrying with :data:`RETRY_SETTINGS` until an attempt ends
+        ``"optimal"``.
+
+        Returns the attempt whose solution is used (``None``: no attempt usable) and the solve's
+        ``info`` keys. When no attempt is ``"optimal"`` but one was ``"optimal_inaccurate"``
+        (usable: converged to about 1e-7), the first such attempt is used, so that a later failed
+        retry never discards it. Any exception inside the solver (a Rust panic included) is an
+        attempt with status ``"solver_error"`` and its message in ``error``; ``error`` is kept
+        only when the step ends without a usable attempt.
+        """
+        prog = self.program
+        s = self.scenario
+        assert prog is not None and s is not None
+        base = {
+            **CLARABEL_SETTINGS,
+            **linear_solver_settings(s.n, self.horizon),
+            **self.solver_options,
+        }
+        attempts: list[Attempt] = []
+        for opts in [base] + [{**base, **retry} for retry in RETRY_SETTINGS]:
+            try:
+                att = prog.solve(opts)
+            except BaseException as exc:  # noqa: BLE001 - includes pyo3's PanicException
+                if not recordable_error(exc):  # KeyboardInterrupt, SystemExit
+                    raise
+                att = Attempt("solver_error", None, error=f"{type(exc).__name__}: {exc}")
+            attempts.append(att)
+            if att.status == "optimal":
+                break
+        used = next((a for a in attempts if a.status == "optimal" and a.usable), None)
+        if used is None:
+            used = next((a for a in attempts if a.usable), None)
+        last = attempts[-1]
+        shown = used if used is not None else last
+        info: dict[str, Any] = {
+            "iterations": shown.iterations,
+            "solver_time": shown.solve_time,
+            "attempts": len(attempts),
+            "attempt_statuses": [a.status for a in attempts],
+            "linear_solver": str(base.get("direct_solve_method", "auto")),
+            "attempt_solver_statuses": [a.solver_word for a in attempts],
+            "solver_status": shown.solver_word,
+        }
+        if used is not None and used is not last:
+            info["used_attempt"] = attempts.index(used) + 1
+        if used is None:
+            errors = [a.error for a in attempts if a.error]
+            if errors:
+                info["error"] = " ".join(errors[-1].split())
+        return used, info
+
+    def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
+        """Inputs ``v, omega (n, 3)`` for the current state and the step's ``info``."""
+        s = self.scenario
+        prog = self.program
+        if s is None or prog is None:
+            raise RuntimeError("ConvexMPC.step called before reset")
+        t0 = time.perf_counter()
+        P, R, vbar, wbar = self._nominal(state)
+        prog.fill(self._step_data(state, P, R, vbar))
+        used, info = self._solve()
+        info["wall_time"] = time.perf_counter() - t0
+        if used is None or used.plan is None:
+            # documented fallback: the shifted previous plan's first input (zero at step 0)
+            info["status"] = info["attempt_statuses"][-1]
+            info["fallback"] = "shifted_plan" if self._plan_v is not None else "zero"
+            self.plan = None
+            self._plan_v, self._plan_w = vbar, wbar
+            return vbar[0].copy(), wbar[0].copy(), info
+        info["status"] = used.status
+        plan = used.plan
+        self.plan = plan
+        self._plan_v = np.clip(plan.v, -s.v_max, s.v_max)
+        self._plan_w = np.clip(plan.omega, -s.omega_max, s.omega_max)
+        value = float(used.objective) if used.objective is not None else prog.objective(plan)
+        info["objective"] = value
+        info.update(tightness(plan, prog.objective, value))
+        return self._plan_v[0].copy(), self._plan_w[0].copy(), info
+
+    # ------------------------------------------------------------------ plan
+    def lifted_plan(self) -> tuple[Array, Array]:
+        """The last plan's lifted attitudes ``Z (H, n, 4, 4)`` and ``X = A(Z) (H, n, 3, 3)``."""
+        if self.plan is None:
+            raise RuntimeError("ConvexMPC has no solved plan")
+        X = self.plan.X
+        return lift_of(X), X
+
+
+__all__ = [
+    "CLARABEL_SETTINGS",
+    "FAER_MIN_H",
+    "FAER_MIN_NH",
+    "RETRY_SETTINGS",
+    "ConvexMPC",
+    "linear_solver_settings",
+]
