@@ -426,3 +426,258 @@ def test_horizon_findings_count_runs_that_raised():
     ]
     text = " ".join(studies.core._horizon_findings(records, settings, ["mpc"]))
     assert "H=1: 2/3 reached 1e-6 (1 raised) (median 35 steps)" in text
+
+
+# ------------------------------------------------------------------------------ pinned numbers
+#: A small horizon study (random_rigid(4, 0), H in (1, 3), 40 steps) and a small Monte Carlo
+#: (4 agents, one initial condition per class, H = 1, 50 steps), computed on the study pipeline
+#: before it moved onto trajopt.runs: run id -> (steps run, stop reason, steps to 1e-6,
+#: final error, total cost, energy); the Monte Carlo rows start with the outcome.
+PINNED_HORIZON = {
+    "random-rigid-4__s0__ipopt__H1": (
+        40,
+        "steps",
+        None,
+        2.467089996702735e-05,
+        7.3401754060379,
+        0.12884053072385146,
+    ),
+    "random-rigid-4__s0__ipopt__H3": (
+        40,
+        "steps",
+        39,
+        2.418436967652534e-07,
+        7.146840519871586,
+        0.15932929217072475,
+    ),
+    "random-rigid-4__s0__mpc__H1": (
+        40,
+        "steps",
+        None,
+        0.00016357696976122588,
+        7.550994549812524,
+        0.12771502639701574,
+    ),
+    "random-rigid-4__s0__mpc__H3": (
+        40,
+        "steps",
+        None,
+        1.2948732665995059e-06,
+        7.935156399713783,
+        0.13225960572151996,
+    ),
+}
+PINNED_MONTE_CARLO = {
+    "near-collinear__i000__t0__gradient": (
+        "stalled",
+        50,
+        "steps",
+        None,
+        0.22622544823215246,
+        6.919621847563876,
+        0.09832459352267342,
+    ),
+    "near-collinear__i000__t0__greedy": (
+        "converged",
+        45,
+        "converged",
+        45,
+        7.894254041764668e-07,
+        5.109219287899511,
+        0.0919945795478514,
+    ),
+    "near-collinear__i000__t0__ipopt-ms3": (
+        "converged",
+        45,
+        "converged",
+        45,
+        7.934017615995344e-07,
+        4.777672066969426,
+        0.08527634541799085,
+    ),
+    "near-collinear__i000__t0__ipopt": (
+        "converged",
+        45,
+        "converged",
+        45,
+        7.934407001225764e-07,
+        4.777673541153488,
+        0.0852762717571191,
+    ),
+    "near-collinear__i000__t0__mpc": (
+        "converged",
+        45,
+        "converged",
+        45,
+        7.894254041764668e-07,
+        5.109219287899511,
+        0.0919945795478514,
+    ),
+    "near-pi-collinear__i000__t0__gradient": (
+        "slow",
+        50,
+        "steps",
+        None,
+        0.0025748488003330097,
+        6.64457466910619,
+        0.06391838292762438,
+    ),
+    "near-pi-collinear__i000__t0__greedy": (
+        "converged",
+        45,
+        "converged",
+        45,
+        9.315568912264116e-07,
+        5.495189216581884,
+        0.09817162647914865,
+    ),
+    "near-pi-collinear__i000__t0__ipopt-ms3": (
+        "converged",
+        48,
+        "converged",
+        48,
+        8.771630121315321e-07,
+        5.137668513777634,
+        0.0956335160234248,
+    ),
+    "near-pi-collinear__i000__t0__ipopt": (
+        "converged",
+        48,
+        "converged",
+        48,
+        8.771630121315321e-07,
+        5.137668513777634,
+        0.0956335160234248,
+    ),
+    "near-pi-collinear__i000__t0__mpc": (
+        "converged",
+        45,
+        "converged",
+        45,
+        9.315568912264116e-07,
+        5.495189216581884,
+        0.09817162647914865,
+    ),
+    "near-pi__i000__t0__gradient": (
+        "slow",
+        50,
+        "steps",
+        None,
+        0.06407420984109656,
+        12.911687647980887,
+        0.08047021283855424,
+    ),
+    "near-pi__i000__t0__greedy": (
+        "slow",
+        50,
+        "steps",
+        None,
+        3.0600211487345618e-06,
+        9.879260728943814,
+        0.13596040983496682,
+    ),
+    "near-pi__i000__t0__ipopt-ms3": (
+        "slow",
+        50,
+        "steps",
+        None,
+        6.136978910358538e-06,
+        9.665383277825825,
+        0.1357448676669138,
+    ),
+    "near-pi__i000__t0__ipopt": (
+        "slow",
+        50,
+        "steps",
+        None,
+        6.136984956639805e-06,
+        9.665383433000988,
+        0.13574485530280375,
+    ),
+    "near-pi__i000__t0__mpc": (
+        "slow",
+        50,
+        "steps",
+        None,
+        3.0600211487345618e-06,
+        9.879260728943814,
+        0.13596040983496682,
+    ),
+    "random__i000__t0__gradient": (
+        "slow",
+        50,
+        "steps",
+        None,
+        0.01786954904578553,
+        12.437717669352903,
+        0.09585981263724326,
+    ),
+    "random__i000__t0__greedy": (
+        "slow",
+        50,
+        "steps",
+        None,
+        1.3538817658127564e-06,
+        9.026944283828687,
+        0.1515639211722979,
+    ),
+    "random__i000__t0__ipopt-ms3": (
+        "slow",
+        50,
+        "steps",
+        None,
+        1.750161480861028e-06,
+        8.154933960795173,
+        0.13886779907947255,
+    ),
+    "random__i000__t0__ipopt": (
+        "slow",
+        50,
+        "steps",
+        None,
+        1.750161480861028e-06,
+        8.154933960795173,
+        0.13886779907947255,
+    ),
+    "random__i000__t0__mpc": (
+        "slow",
+        50,
+        "steps",
+        None,
+        1.3538817658127564e-06,
+        9.026944283828687,
+        0.1515639211722979,
+    ),
+}
+
+
+def _assert_pinned(got: dict, pinned: dict) -> None:
+    assert sorted(got) == sorted(pinned)
+    for rid, want in pinned.items():
+        have = got[rid]
+        exact, floats = want[:-3], want[-3:]
+        assert have[: len(exact)] == exact, rid
+        for a, b in zip(have[len(exact) :], floats, strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=0), rid
+
+
+def test_small_studies_give_the_pinned_numbers(tmp_path):
+    """The same seeds give the same outcomes, steps and costs as the pipeline they were recorded
+    on (exact on outcomes and steps, 1e-9 relative on errors and costs)."""
+    cfg = tiny_cfg()
+    studies.horizon_study(
+        cfg, out_dir=tmp_path, horizons=(1, 3), scenarios=(("random-rigid-4", 0),), steps=40
+    )
+    studies.monte_carlo(cfg, out_dir=tmp_path, n=4, per_class=1, steps=50, horizon=1)
+
+    def rows(study: str, with_outcome: bool) -> dict:
+        out = {}
+        for p in (tmp_path / "studies" / study / "runs").glob("*.json"):
+            r = json.loads(p.read_text())
+            t = (r["steps_run"], r["stop_reason"], r["steps_to_1e-6"])
+            t += (r["final_error"], r["total_cost"], r["energy"])
+            out[r["id"]] = ((studies.outcome(r),) if with_outcome else ()) + t
+        return out
+
+    _assert_pinned(rows("horizon", False), PINNED_HORIZON)
+    _assert_pinned(rows("monte_carlo", True), PINNED_MONTE_CARLO)
