@@ -1,21 +1,22 @@
-"""The horizon study and the Monte Carlo (trajopt.studies): initial-condition generators against
-independent oracles (scipy's rotation angle, numpy's SVD), the stall rule on synthetic runs, the
-returned structure with tiny grids, resume without recomputation, and joblib giving the
-in-process numbers."""
+"""The studies (trajopt.studies): initial-condition generators against independent oracles
+(scipy's rotation angle, numpy's SVD), the stall rule on synthetic records, the returned
+structure with tiny grids, resume without recomputation, joblib giving the in-process numbers,
+the registry, and a small horizon study and Monte Carlo pinned to the numbers of the pipeline
+they were first computed on."""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from trajopt import report, studies
+from trajopt import studies
 from trajopt.errors import InputError
+from trajopt.runs import RunRecord, RunSpec, RunStore, compute
 from trajopt.scenario import random_rigid
 from trajopt.simulate import simulate
 from trajopt.studies import (
@@ -23,31 +24,30 @@ from trajopt.studies import (
     IC_CLASSES,
     MIN_START_DISTANCE,
     NEAR_PI_DELTA,
-    StudyRun,
+    Method,
+    StudyConfig,
     build_controller,
     build_scenario,
     centred_singular_values,
-    compute_run,
     ic_generator,
     near_collinear_positions,
     near_pi_rotations,
 )
+from trajopt.studies.outcomes import count_outcomes
 
 
-def tiny_cfg(**over):
-    return report.ReportConfig.make(True, progress=False, **{"jobs": 1, **over})
+def tiny_cfg(**over) -> StudyConfig:
+    return StudyConfig(**{"quick": True, "jobs": 1, **over})
 
 
-def mc_run(ic: str, index: int, method: str = "gradient", steps: int = 5, **over) -> StudyRun:
+def mc_spec(ic: str, index: int, method: str = "gradient", steps: int = 5, **over) -> RunSpec:
     ctrl = {"ipopt-ms3": "ipopt"}.get(method, method)
     fields = {
-        "study": "monte-carlo",
         "scenario": "random-rigid-4",
         "seed": 0,
-        "method": method,
         "controller": ctrl,
         "horizon": 1 if ctrl in ("mpc", "ipopt") else None,
-        "starts": 3 if method == "ipopt-ms3" else 1,
+        "options": (("starts", 3),) if method == "ipopt-ms3" else (),
         "steps": steps,
         "stop_tol": studies.SUCCESS_TOL,
         "ic": ic,
@@ -55,7 +55,7 @@ def mc_run(ic: str, index: int, method: str = "gradient", steps: int = 5, **over
         "ic_seed": 0,
     }
     fields.update(over)
-    return StudyRun(**fields)
+    return RunSpec(**fields)
 
 
 # ------------------------------------------------------------------------- initial conditions
@@ -94,19 +94,19 @@ def test_near_collinear_positions_lie_near_a_line(n):
 def test_initial_conditions_of_every_class_through_the_run_spec():
     target = random_rigid(4, 0)
     for index in range(4):
-        near_pi = build_scenario(mc_run("near-pi", index))
+        near_pi = build_scenario(mc_spec("near-pi", index))
         rel = np.swapaxes(near_pi.desired_rotations, -1, -2) @ near_pi.rotations
         assert np.all(np.abs(Rotation.from_matrix(rel).magnitude() - math.pi) < 1e-2)
         assert np.allclose(near_pi.desired_bearings, target.desired_bearings)
 
         for ic in ("near-collinear", "near-pi-collinear"):
-            col = build_scenario(mc_run(ic, index))
+            col = build_scenario(mc_spec(ic, index))
             sv = centred_singular_values(col.positions)
             assert sv[2] <= sv[1] <= COLLINEAR_OFFSET * math.sqrt(4)
         rel = np.swapaxes(col.desired_rotations, -1, -2) @ col.rotations
         assert np.all(np.abs(Rotation.from_matrix(rel).magnitude() - math.pi) < 1e-2)
 
-        rnd = build_scenario(mc_run("random", index))
+        rnd = build_scenario(mc_spec("random", index))
         d = np.linalg.norm(rnd.positions[:, None] - rnd.positions[None], axis=-1)
         assert d[np.triu_indices(4, 1)].min() >= MIN_START_DISTANCE
         # the initial state is not the target's own random draw (a stream-collision guard)
@@ -129,38 +129,44 @@ def test_ic_generator_is_reproducible_and_separates_streams():
         ic_generator(0, "near-zero", 0)
 
 
-# ------------------------------------------------------------------------------- metrics, rules
-def fake_traj(errors, statuses=None):
+# ------------------------------------------------------------------------------- outcomes, rules
+def synthetic(errors, statuses=None, stop_reason="steps", status="ok") -> RunRecord:
+    """A record of a run with this bearing-error series (every solve optimal by default)."""
     k = len(errors) - 1
-    assert statuses is None or len(statuses) == k
-    return SimpleNamespace(
-        solve_time=np.full(k, 0.01),
-        bearing_error=np.asarray(errors, dtype=float),
-        n_steps=k,
-        status=np.array(statuses or ["optimal"] * k),
-        info=[{} for _ in range(k)],
+    statuses = statuses or ["optimal"] * k
+    assert len(statuses) == k
+    spec = RunSpec(scenario="random-rigid-4", seed=0, controller="gradient", code="")
+    counts = {s: statuses.count(s) for s in set(statuses)}
+    return RunRecord(
+        spec=spec,
+        status=status,
+        steps_run=k,
+        stop_reason=stop_reason,
+        final_error=float(errors[-1]),
+        min_error=float(min(errors)),
+        status_counts=counts,
+        failures=k - counts.get("optimal", 0),
+        error_series=tuple(float(e) for e in errors),
     )
-
-
-def outcome_of(errors, statuses=None, stop_reason="steps"):
-    traj = fake_traj(errors, statuses)
-    record = {"status": "ok", "steps_run": traj.n_steps, "stop_reason": stop_reason}
-    return studies.outcome(record | studies.run_metrics(traj, None))
 
 
 def test_outcomes():
     flat = [1.0] * 10 + [0.2] * 30
-    assert outcome_of(flat) == "stalled"
+    assert studies.outcome(synthetic(flat)) == "stalled"
     nearly_flat = list(0.2 * 0.9997 ** np.arange(40))  # 0.75% down over 25 steps
-    assert outcome_of(nearly_flat) == "stalled"
+    assert studies.outcome(synthetic(nearly_flat)) == "stalled"
     slow = list(0.2 * 0.999 ** np.arange(40))  # 2.5% down over 25 steps: still moving
-    assert outcome_of(slow) == "slow"
+    assert studies.outcome(synthetic(slow)) == "slow"
     with_failure = ["optimal"] * 38 + ["solver_error"]  # 39 steps
-    assert outcome_of(flat, with_failure) == "solver failures"
-    assert outcome_of(flat[:-1] + [1e-7]) == "converged"
-    assert outcome_of([1.0] * 10) == "slow"  # fewer steps than the window: never a stall
-    assert outcome_of(flat, stop_reason="collision: step 3 ...") == "collision"
-    assert studies.outcome({"status": "error: boom", "converged": True}) == "error"
+    assert studies.outcome(synthetic(flat, with_failure)) == "solver failures"
+    assert studies.outcome(synthetic(flat[:-1] + [1e-7])) == "converged"
+    assert studies.outcome(synthetic([1.0] * 10)) == "slow"  # shorter than the window: no stall
+    assert studies.outcome(synthetic(flat, stop_reason="collision: step 3 ...")) == "collision"
+    assert studies.outcome(synthetic(flat[:-1] + [1e-7], status="error: boom")) == "error"
+    assert count_outcomes([synthetic(flat), synthetic(slow), synthetic(flat)]) == {
+        "stalled": 2,
+        "slow": 1,
+    }
 
 
 def test_failure_upper_bound():
@@ -175,100 +181,88 @@ def test_failure_upper_bound():
 
 
 def test_disagreements():
-    def rec(ic, i, method, converged, stalled=False):
-        return {
-            "ic": ic,
-            "index": i,
-            "method": method,
-            "status": "ok",
-            "converged": converged,
-            "optimal_fraction": 1.0,
-            "steps_run": 100,
-            "window_decrease": 0.0 if stalled else 0.5,
-        }
-
-    records = [
-        rec("random", 0, "mpc", True),
-        rec("random", 0, "ipopt", False, stalled=True),
-        rec("random", 1, "mpc", True),
-        rec("random", 1, "ipopt", False),
-        rec("near-pi", 0, "mpc", False, stalled=True),
-        rec("near-pi", 0, "ipopt", True),
-        rec("near-pi", 1, "mpc", True),
-        rec("near-pi", 1, "ipopt", True),
-        {**rec("near-pi", 2, "mpc", True), "status": "error: boom"},
-        rec("near-pi", 2, "ipopt", False),
-    ]
-    d = studies.disagreements(records, "mpc", "ipopt")
+    converged = synthetic([1.0] * 39 + [1e-7])
+    stalled = synthetic([1.0] * 10 + [0.2] * 30)
+    slow = synthetic(list(0.2 * 0.999 ** np.arange(40)))
+    raised = synthetic([1.0, 1e-7], status="error: boom")
+    by_ic = {
+        ("random", 0): {"mpc": converged, "ipopt": stalled},
+        ("random", 1): {"mpc": converged, "ipopt": slow},
+        ("near-pi", 0): {"mpc": stalled, "ipopt": converged},
+        ("near-pi", 1): {"mpc": converged, "ipopt": converged},
+        ("near-pi", 2): {"mpc": raised, "ipopt": slow},
+    }
+    d = studies.disagreements(by_ic, "mpc", "ipopt")
     assert d.a_only == [("random", 0), ("random", 1)]
     assert d.b_only == [("near-pi", 0)]
     assert d.b_stalled == [("random", 0)] and d.a_stalled == [("near-pi", 0)]
-    assert d.counts()["mpc ok, ipopt stalled"] == 1
+    assert d.counts()["mpc ok, ipopt stalled"] == 1 and d.total == 3
 
 
 def test_run_is_a_pure_function_of_its_spec():
-    run = mc_run("near-pi", 1, method="greedy", steps=4)
-    first = compute_run(run)
-    again = compute_run(run)  # same process, after another run: same numbers to the last bit
-    scen = build_scenario(run)
-    direct = simulate(scen, build_controller(run), steps=4, stop_tol=studies.SUCCESS_TOL)
-    assert first["status"] == again["status"] == "ok"
-    assert first["error_series"] == again["error_series"]
-    assert first["error_series"] == [float(e) for e in direct.bearing_error]
-    assert first["energy"] == again["energy"] == direct.cost_energy
-    assert first["max_lift_rank"] >= 1 and 0 <= first["rank_one_fraction"] <= 1
+    spec = mc_spec("near-pi", 1, method="greedy", steps=4)
+    first, _ = compute(spec)
+    again, _ = compute(spec)  # same process, after another run: same numbers to the last bit
+    direct = simulate(build_scenario(spec), build_controller(spec), steps=4,
+                      stop_tol=studies.SUCCESS_TOL)  # fmt: skip
+    assert first.status == again.status == "ok"
+    assert first.error_series == again.error_series == tuple(direct.bearing_error)
+    assert first.energy == again.energy == direct.cost_energy
+    # the record's tightness is the trajectory's per-step info, aggregated
+    ranks = [i["lift_rank_max"] for i in direct.info]
+    assert first.max_lift_rank == max(ranks)
+    assert first.rank_one_fraction == sum(r == 1 for r in ranks) / len(ranks)
+    assert first.max_so3_distance == max(i["so3_distance"] for i in direct.info)
 
 
 # ------------------------------------------------------------------------------- the studies
-def check_tables(res, expected: dict[str, tuple[str, ...]]):
+def check_result(res, shown: set[str], csv_only: set[str], tmp_path):
+    """A StudyResult with these tables by key; short findings; it saves as CSV + JSON."""
     assert isinstance(res, studies.StudyResult)
-    assert isinstance(res.text, list) and all(isinstance(p, str) for p in res.text)
-    by_csv = {t.csv: t for t in (*res.tables, *res.csv_only)}
-    for name, cols in expected.items():
-        assert tuple(by_csv[name].columns) == cols
-        assert res.table(name.removesuffix(".csv")) is by_csv[name]
+    assert {t.key for t in res.tables} == shown and {t.key for t in res.csv_only} == csv_only
+    for key in shown | csv_only:
+        t = res.table(key)
+        assert t.csv == f"{key}.csv"
+    with pytest.raises(InputError, match="no table 'nope'"):
+        res.table("nope")
+    assert 1 <= len(res.findings) <= 3
+    for sentence in res.findings:  # plain short sentences, one fact each
+        assert sentence.endswith(".") and len(sentence) < 260, sentence
     json.dumps(res.summary)  # JSON-serialisable for report-summary.json
-    return {name: {"rows": t.rows} for name, t in by_csv.items()}
-
-
-def render(res, tmp_path, name):
-    doc = report.Document("T", tmp_path)
-    doc.start_section(name)
-    report.render_study(doc, res)
-    path = doc.save(tmp_path / f"{name}.pdf", lambda fig: None, {"Title": "T"})
-    from pypdf import PdfReader
-
-    text = "\n".join(p.extract_text() or "" for p in PdfReader(str(path)).pages)
-    return doc, text
+    paths = res.save(tmp_path / "saved")
+    names = {p.name for p in paths}
+    assert {f"{k}.csv" for k in shown | csv_only} | {"result.json"} <= names
+    assert {f"{f.key}.svg" for f in res.figures} <= names
+    saved = json.loads((tmp_path / "saved" / "result.json").read_text())
+    assert saved["findings"] == res.findings and saved["summary"] == json.loads(
+        json.dumps(res.summary)
+    )
+    for key in shown | csv_only:
+        with (tmp_path / "saved" / f"{key}.csv").open(newline="") as fh:
+            rows = list(csv.reader(fh))
+        assert rows[0] == list(res.table(key).columns)
+        assert len(rows) == 1 + len(res.table(key).rows)
 
 
 def test_horizon_study_structure_and_resume(tmp_path):
     cfg = tiny_cfg()
     kw = {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 3}
     res = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
-    tables = check_tables(
-        res,
-        {
-            "horizon_runs.csv": studies.HORIZON_RUN_COLUMNS,
-            "horizon_summary.csv": studies.HORIZON_SUMMARY_COLUMNS,
-        },
-    )
-    rows = {
-        r[1]: dict(zip(studies.HORIZON_RUN_COLUMNS, r, strict=True))
-        for r in tables["horizon_runs.csv"]["rows"]
-    }
+    check_result(res, {"horizon_summary", "horizon_tightness"}, {"horizon_runs"}, tmp_path)
+    assert len(res.figures) == 1
+    runs = res.table("horizon_runs")
+    rows = {r[1]: dict(zip(runs.columns, r, strict=True)) for r in runs.rows}
     assert set(rows) == {"mpc", "ipopt"}
     for r in rows.values():
         assert r["scenario"] == "random-rigid-4 s0" and r["H"] == 1 and r["steps run"] == 3
-        assert r["energy"] > 0 and r["total cost"] > r["energy"]
+        assert r["status"] == "ok" and 0 < r["energy"] < r["total cost"]
         assert r["median step [ms]"] > 0 and r["worst step [ms]"] >= r["median step [ms]"]
-    assert rows["mpc"]["max lift rank"] >= 1 and rows["mpc"]["max SO(3) distance"] >= 0
+    assert rows["mpc"]["max lift rank"] is not None  # ConvexMPC reports its lifts
     assert rows["ipopt"]["max lift rank"] is None  # no lift in the nonconvex MPC
     assert res.summary["computed"] == 2 and res.summary["skipped"] == 0
-    assert (
-        tmp_path / "studies" / "horizon" / "runs" / "random-rigid-4__s0__mpc__H1.json"
-    ).is_file()
-    with (tmp_path / "studies" / "horizon" / "runs.csv").open(newline="") as fh:
+    study = tmp_path / "studies" / "horizon"
+    assert (study / "runs" / "random-rigid-4__s0__mpc__H1.json").is_file()
+    with (study / "runs.csv").open(newline="") as fh:
         every = list(csv.DictReader(fh))
     assert [r["id"] for r in every] == [
         "random-rigid-4__s0__mpc__H1",
@@ -278,11 +272,10 @@ def test_horizon_study_structure_and_resume(tmp_path):
 
     again = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
     assert again.summary["computed"] == 0 and again.summary["skipped"] == 2
-    assert again.table("horizon_runs").rows == tables["horizon_runs.csv"]["rows"]
+    assert again.table("horizon_runs").rows == runs.rows
 
-    # a stored run computed by other library code is recomputed, never reused (regression: the
-    # report now keeps its study runs beside the PDFs, so they outlive code changes)
-    path = tmp_path / "studies" / "horizon" / "runs" / "random-rigid-4__s0__mpc__H1.json"
+    # a stored run computed by other library code is recomputed, never reused
+    path = study / "runs" / "random-rigid-4__s0__mpc__H1.json"
     rec = json.loads(path.read_text())
     assert rec["spec"]["code"] == studies.code_fingerprint() != ""
     rec["spec"]["code"] = "0123456789abcdef"
@@ -290,11 +283,6 @@ def test_horizon_study_structure_and_resume(tmp_path):
     third = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
     assert third.summary["computed"] == 1 and third.summary["skipped"] == 1
     assert json.loads(path.read_text())["spec"]["code"] == studies.code_fingerprint()
-
-    doc, text = render(res, tmp_path, "horizon")
-    assert doc.n_figures == 1 and doc.n_tables == 2  # settings, summary (runs: CSV only)
-    assert "Horizon study, per controller and H" in text and "Figure 1: Horizon study" in text
-    assert (tmp_path / "horizon_runs.csv").is_file()
 
 
 def test_monte_carlo_structure_and_resume(tmp_path):
@@ -307,17 +295,15 @@ def test_monte_carlo_structure_and_resume(tmp_path):
         "horizon": 1,
     }
     res = studies.monte_carlo(cfg, out_dir=tmp_path, **kw)
-    tables = check_tables(
-        res,
-        {
-            "monte_carlo_runs.csv": studies.MC_RUN_COLUMNS,
-            "monte_carlo_summary.csv": studies.MC_SUMMARY_COLUMNS,
-        },
-    )
-    runs = [
-        dict(zip(studies.MC_RUN_COLUMNS, r, strict=True))
-        for r in tables["monte_carlo_runs.csv"]["rows"]
-    ]
+    shown = {
+        "monte_carlo_summary",
+        "monte_carlo_classes",
+        "monte_carlo_disagreements",
+        "monte_carlo_failures",
+    }
+    check_result(res, shown, {"monte_carlo_by_class", "monte_carlo_runs"}, tmp_path)
+    runs_table = res.table("monte_carlo_runs")
+    runs = [dict(zip(runs_table.columns, r, strict=True)) for r in runs_table.rows]
     assert len(runs) == 2 * 4  # 2 initial conditions x (mpc, ipopt, ipopt-ms3, gradient)
     assert {r["method"] for r in runs} == {"mpc", "ipopt", "ipopt-ms3", "gradient"}
     for r in runs:
@@ -327,90 +313,103 @@ def test_monte_carlo_structure_and_resume(tmp_path):
     with (tmp_path / "studies" / "monte_carlo" / "runs.csv").open(newline="") as fh:
         every = list(csv.DictReader(fh))
     assert len(every) == 8 and all(r["status"] == "ok" for r in every)
+    assert {r["options"] for r in every if r["controller"] == "ipopt"} == {"", '{"starts":3}'}
     near_pi = [r for r in every if r["ic"] == "near-pi"]
     assert all(abs(float(r["initial_max_angle"]) - math.pi) < 1e-2 for r in near_pi)
     collinear = [r for r in every if r["ic"] == "near-collinear"]
     assert all(float(r["initial_sv2_ratio"]) < 0.1 for r in collinear)
-    summary_rows = tables["monte_carlo_summary.csv"]["rows"]
-    assert len(summary_rows) == 4 * 3  # methods x (2 classes + "all")
+    assert [r[0] for r in res.table("monte_carlo_summary").rows] == [
+        "mpc",
+        "ipopt",
+        "ipopt-ms3",
+        "gradient",
+    ]
+    assert len(res.table("monte_carlo_by_class").rows) == 4 * 3  # methods x (2 classes + all)
+    assert res.table("monte_carlo_failures").rows == []  # every run completed, every solve ok
     assert any("greedy" in p and "Not run" in p for p in res.text)
-    assert any("globally optimal convergence is guaranteed" in p for p in res.text)
+    assert any("globally optimal convergence" in p for p in res.text)
     rates = res.summary["success_rate"]
     assert set(rates) == {"mpc", "ipopt", "ipopt-ms3", "gradient"}
-    assert all(0 <= v <= 1 for per in rates.values() for v in per.values())
-    assert res.summary["computed"] == 8
+    for lab, per in rates.items():  # the rates are the classes table's counts
+        row = next(r for r in res.table("monte_carlo_classes").rows if r[0] == lab)
+        for cls, cell in zip(kw["classes"], row[1:], strict=True):
+            k, n = map(int, cell.split("/"))
+            assert per[cls] == k / n
+    assert res.summary["computed"] == 8 and len(res.figures) == 2
 
     again = studies.monte_carlo(cfg, out_dir=tmp_path, **kw)
     assert again.summary["computed"] == 0 and again.summary["skipped"] == 8
-
-    doc, text = render(res, tmp_path, "mc")
-    assert doc.n_figures == 3
-    assert "Monte Carlo, per method" in text and "Figure 3:" in text
-    assert (tmp_path / "monte_carlo_runs.csv").is_file()
 
 
 def test_partial_directory_recomputes_only_the_missing_run(tmp_path):
     cfg = tiny_cfg()
     settings = studies.MonteCarloSettings(n=4, per_class=2, steps=5)
-    runs = settings.runs([studies.Method("gradient", "gradient")])
-    _, computed, _ = studies.run_study(runs, tmp_path, cfg, "t")
-    assert len(computed) == len(runs) == 2 * len(IC_CLASSES)
-    victim = runs[3]
+    specs = [s for _, s in settings.runs([Method("gradient", "gradient")])]
+    batch = studies.run_study(specs, tmp_path, cfg, "t")
+    assert len(batch.computed) == len(specs) == 2 * len(IC_CLASSES)
+    victim = specs[3]
     (tmp_path / "runs" / f"{victim.id}.json").unlink()
-    records, computed, skipped = studies.run_study(runs, tmp_path, cfg, "t")
-    assert computed == [victim.id] and len(skipped) == len(runs) - 1
-    assert [r["id"] for r in records] == [r.id for r in runs]
+    batch = studies.run_study(specs, tmp_path, cfg, "t")
+    assert batch.computed == [victim.id] and len(batch.skipped) == len(specs) - 1
+    assert [r.id for r in batch.records] == [s.id for s in specs]
 
 
 def test_joblib_processes_give_the_in_process_numbers(tmp_path):
     methods = [
-        studies.Method("gradient", "gradient"),
-        studies.Method("greedy", "greedy"),
-        studies.Method("ipopt-ms3", "ipopt", 1, 3),
+        Method("gradient", "gradient"),
+        Method("greedy", "greedy"),
+        Method("ipopt-ms3", "ipopt", 1, (("starts", 3),)),
     ]
-    runs = studies.MonteCarloSettings(n=4, per_class=1, steps=3, classes=("near-pi",)).runs(methods)
-    a, _, _ = studies.run_study(runs, tmp_path / "a", tiny_cfg(), "a")
-    b, computed, _ = studies.run_study(runs, tmp_path / "b", tiny_cfg(jobs=2), "b")
-    assert sorted(computed) == sorted(r.id for r in runs)
-    for ra, rb in zip(a, b, strict=True):
-        assert ra["error_series"] == rb["error_series"] and ra["energy"] == rb["energy"]
+    settings = studies.MonteCarloSettings(n=4, per_class=1, steps=3, classes=("near-pi",))
+    specs = [s for _, s in settings.runs(methods)]
+    a = studies.run_study(specs, tmp_path / "a", tiny_cfg(), "a")
+    b = studies.run_study(specs, tmp_path / "b", tiny_cfg(jobs=2), "b")
+    assert sorted(b.computed) == sorted(s.id for s in specs)
+    for ra, rb in zip(a.records, b.records, strict=True):
+        assert ra.error_series == rb.error_series and ra.energy == rb.energy
 
 
-def test_a_failing_run_is_a_result(tmp_path, monkeypatch):
-    run = mc_run("random", 0, steps=2)
-    bad = StudyRun(**{**run.to_dict(), "ic": "random", "scenario": "no-such-scenario"})
-    res = compute_run(bad)
-    assert res["status"].startswith("error: ScenarioError")
+def test_a_failing_run_is_a_result():
+    record, traj = compute(mc_spec("random", 0, steps=2, scenario="no-such-scenario"))
+    assert record.status.startswith("error: ScenarioError") and traj is None
+    assert record.final_error is None and record.steps_run is None
 
 
-def test_interrupted_study_keeps_finished_runs_and_resumes(tmp_path):
-    from trajopt.sweep import SweepError, SweepInterrupted, run_tasks
+def test_interrupted_study_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
+    from trajopt.runs import RunError, RunInterrupted, worker
 
-    runs = studies.MonteCarloSettings(n=4, per_class=1, steps=3).runs(
-        [studies.Method("gradient", "gradient")]
-    )
+    specs = [
+        s
+        for _, s in studies.MonteCarloSettings(n=4, per_class=1, steps=3).runs(
+            [Method("gradient", "gradient")]
+        )
+    ]
     calls = []
+    real = worker.compute
 
-    def interrupted(run):
+    def interrupted(spec, progress=False):
         if len(calls) == 2:
             raise KeyboardInterrupt  # what the signal guard turns SIGINT/SIGTERM into
-        calls.append(run.id)
-        return compute_run(run)
+        calls.append(spec.id)
+        return real(spec, progress)
 
-    with pytest.raises(SweepInterrupted, match="2 of 4 runs finished") as exc:
-        run_tasks(runs, tmp_path, interrupted, progress=False, desc="study")
+    monkeypatch.setattr(worker, "compute", interrupted)
+    with pytest.raises(RunInterrupted, match="2 of 4 runs finished") as exc:
+        studies.run_study(specs, tmp_path, tiny_cfg(), "study")
     assert exc.value.finished == 2
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == sorted(
         f"{i}.json" for i in calls
     )
 
-    def broken(run):
+    def broken(spec, progress=False):
         raise OSError("disk on fire")
 
-    with pytest.raises(SweepError, match=r"disk on fire.*2 of 4 runs finished"):
-        run_tasks(runs, tmp_path, broken, progress=False, desc="study")
-    _, computed, skipped = run_tasks(runs, tmp_path, compute_run, progress=False)
-    assert sorted(skipped) == sorted(calls) and len(computed) == 2
+    monkeypatch.setattr(worker, "compute", broken)
+    with pytest.raises(RunError, match=r"disk on fire.*2 of 4 runs finished"):
+        studies.run_study(specs, tmp_path, tiny_cfg(), "study")
+    monkeypatch.setattr(worker, "compute", real)
+    batch = studies.run_study(specs, tmp_path, tiny_cfg(), "study")
+    assert sorted(batch.skipped) == sorted(calls) and len(batch.computed) == 2
     assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
 
 
@@ -418,266 +417,185 @@ def test_horizon_findings_count_runs_that_raised():
     """Regression: the sentences counted only completed runs ("2/2 reached") while the table
     said 2/3; a run that raised is one that did not reach 1e-6."""
     settings = studies.HorizonSettings.make(tiny_cfg(), horizons=(1,))
-    ok = {"controller": "mpc", "horizon": 1, "status": "ok", "median_step_s": 0.01}
-    records = [
-        {**ok, "steps_to_1e-6": 30},
-        {**ok, "steps_to_1e-6": 40},
-        {"controller": "mpc", "horizon": 1, "status": "error: ValueError: boom"},
-    ]
-    text = " ".join(studies.core._horizon_findings(records, settings, ["mpc"]))
-    assert "H=1: 2/3 reached 1e-6 (1 raised) (median 35 steps)" in text
+
+    def rec(status, steps_to):
+        spec = RunSpec(scenario="random-rigid-4", seed=0, controller="mpc", horizon=1, code="")
+        return RunRecord(spec=spec, status=status, steps_to_1e_6=steps_to, median_step_s=0.01)
+
+    records = [rec("ok", 30), rec("ok", 40), rec("error: ValueError: boom", None)]
+    text = " ".join(studies.horizon.horizon_findings(records, settings, ["mpc"]))
+    assert "ConvexMPC in 2 of 3 runs (1 raised)" in text
+    assert "ConvexMPC at H = 1 (35 steps)" in text
+
+
+# ------------------------------------------------------------------------------- configuration
+def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
+    """``trajopt study NAME`` writes into DIR/studies/NAME: the registry's name, the study's
+    own directory and its result's name agree (one entry adds a study)."""
+    cfg = tiny_cfg(controllers=("gradient",))
+    small = {
+        "horizon": {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 2},
+        "monte_carlo": {"n": 4, "per_class": 1, "classes": ("random",), "steps": 2},
+    }
+    assert set(studies.STUDIES) == set(small)
+    for name, entry in studies.STUDIES.items():
+        res = studies.registry.run(name, cfg, tmp_path, **small[name])
+        assert res.name == name and entry.help
+        assert (tmp_path / "studies" / name).is_dir()
+    with pytest.raises(InputError, match="unknown study 'nope'.*horizon, monte_carlo"):
+        studies.registry.get("nope")
+
+
+def test_the_reports_configuration_is_a_study_configuration():
+    """The report hands its own configuration to the studies (trajopt.studies never imports
+    trajopt.report): it must have every attribute a study reads."""
+    from trajopt import report
+
+    cfg = report.ReportConfig.make(True, progress=False)
+    assert isinstance(cfg, studies.StudySettings)
+    assert not isinstance(object(), studies.StudySettings)
 
 
 # ------------------------------------------------------------------------------ pinned numbers
 #: A small horizon study (random_rigid(4, 0), H in (1, 3), 40 steps) and a small Monte Carlo
-#: (4 agents, one initial condition per class, H = 1, 50 steps), computed on the study pipeline
-#: before it moved onto trajopt.runs: run id -> (steps run, stop reason, steps to 1e-6,
-#: final error, total cost, energy); the Monte Carlo rows start with the outcome.
-PINNED_HORIZON = {
-    "random-rigid-4__s0__ipopt__H1": (
-        40,
-        "steps",
-        None,
-        2.467089996702735e-05,
-        7.3401754060379,
-        0.12884053072385146,
+#: (4 agents, one initial condition per class, H = 1, 50 steps), as computed by the study
+#: pipeline that came before trajopt.runs: steps run, stop reason, steps to 1e-6 (exact), then
+#: final error, total cost and energy (1e-9 relative); the Monte Carlo rows start with the
+#: outcome. A change of a controller's numerics changes them, and they are recorded again.
+# fmt: off
+PINNED_HORIZON = {  # (controller, H): values
+    ("ipopt", 1): (
+        40, "steps", None,
+        2.467089996702735e-05, 7.3401754060379, 0.12884053072385146,
     ),
-    "random-rigid-4__s0__ipopt__H3": (
-        40,
-        "steps",
-        39,
-        2.418436967652534e-07,
-        7.146840519871586,
-        0.15932929217072475,
+    ("ipopt", 3): (
+        40, "steps", 39,
+        2.418436967652534e-07, 7.146840519871586, 0.15932929217072475,
     ),
-    "random-rigid-4__s0__mpc__H1": (
-        40,
-        "steps",
-        None,
-        0.00016357696976122588,
-        7.550994549812524,
-        0.12771502639701574,
+    ("mpc", 1): (
+        40, "steps", None,
+        0.00016357696976122588, 7.550994549812524, 0.12771502639701574,
     ),
-    "random-rigid-4__s0__mpc__H3": (
-        40,
-        "steps",
-        None,
-        1.2948732665995059e-06,
-        7.935156399713783,
-        0.13225960572151996,
+    ("mpc", 3): (
+        40, "steps", None,
+        1.2948732665995059e-06, 7.935156399713783, 0.13225960572151996,
     ),
 }
-PINNED_MONTE_CARLO = {
-    "near-collinear__i000__t0__gradient": (
-        "stalled",
-        50,
-        "steps",
-        None,
-        0.22622544823215246,
-        6.919621847563876,
-        0.09832459352267342,
+PINNED_MONTE_CARLO = {  # (class, method): outcome, values
+    ("near-collinear", "gradient"): (
+        "stalled", 50, "steps", None,
+        0.22622544823215246, 6.919621847563876, 0.09832459352267342,
     ),
-    "near-collinear__i000__t0__greedy": (
-        "converged",
-        45,
-        "converged",
-        45,
-        7.894254041764668e-07,
-        5.109219287899511,
-        0.0919945795478514,
+    ("near-collinear", "greedy"): (
+        "converged", 45, "converged", 45,
+        7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
     ),
-    "near-collinear__i000__t0__ipopt-ms3": (
-        "converged",
-        45,
-        "converged",
-        45,
-        7.934017615995344e-07,
-        4.777672066969426,
-        0.08527634541799085,
+    ("near-collinear", "ipopt-ms3"): (
+        "converged", 45, "converged", 45,
+        7.934017615995344e-07, 4.777672066969426, 0.08527634541799085,
     ),
-    "near-collinear__i000__t0__ipopt": (
-        "converged",
-        45,
-        "converged",
-        45,
-        7.934407001225764e-07,
-        4.777673541153488,
-        0.0852762717571191,
+    ("near-collinear", "ipopt"): (
+        "converged", 45, "converged", 45,
+        7.934407001225764e-07, 4.777673541153488, 0.0852762717571191,
     ),
-    "near-collinear__i000__t0__mpc": (
-        "converged",
-        45,
-        "converged",
-        45,
-        7.894254041764668e-07,
-        5.109219287899511,
-        0.0919945795478514,
+    ("near-collinear", "mpc"): (
+        "converged", 45, "converged", 45,
+        7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
     ),
-    "near-pi-collinear__i000__t0__gradient": (
-        "slow",
-        50,
-        "steps",
-        None,
-        0.0025748488003330097,
-        6.64457466910619,
-        0.06391838292762438,
+    ("near-pi-collinear", "gradient"): (
+        "slow", 50, "steps", None,
+        0.0025748488003330097, 6.64457466910619, 0.06391838292762438,
     ),
-    "near-pi-collinear__i000__t0__greedy": (
-        "converged",
-        45,
-        "converged",
-        45,
-        9.315568912264116e-07,
-        5.495189216581884,
-        0.09817162647914865,
+    ("near-pi-collinear", "greedy"): (
+        "converged", 45, "converged", 45,
+        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
     ),
-    "near-pi-collinear__i000__t0__ipopt-ms3": (
-        "converged",
-        48,
-        "converged",
-        48,
-        8.771630121315321e-07,
-        5.137668513777634,
-        0.0956335160234248,
+    ("near-pi-collinear", "ipopt-ms3"): (
+        "converged", 48, "converged", 48,
+        8.771630121315321e-07, 5.137668513777634, 0.0956335160234248,
     ),
-    "near-pi-collinear__i000__t0__ipopt": (
-        "converged",
-        48,
-        "converged",
-        48,
-        8.771630121315321e-07,
-        5.137668513777634,
-        0.0956335160234248,
+    ("near-pi-collinear", "ipopt"): (
+        "converged", 48, "converged", 48,
+        8.771630121315321e-07, 5.137668513777634, 0.0956335160234248,
     ),
-    "near-pi-collinear__i000__t0__mpc": (
-        "converged",
-        45,
-        "converged",
-        45,
-        9.315568912264116e-07,
-        5.495189216581884,
-        0.09817162647914865,
+    ("near-pi-collinear", "mpc"): (
+        "converged", 45, "converged", 45,
+        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
     ),
-    "near-pi__i000__t0__gradient": (
-        "slow",
-        50,
-        "steps",
-        None,
-        0.06407420984109656,
-        12.911687647980887,
-        0.08047021283855424,
+    ("near-pi", "gradient"): (
+        "slow", 50, "steps", None,
+        0.06407420984109656, 12.911687647980887, 0.08047021283855424,
     ),
-    "near-pi__i000__t0__greedy": (
-        "slow",
-        50,
-        "steps",
-        None,
-        3.0600211487345618e-06,
-        9.879260728943814,
-        0.13596040983496682,
+    ("near-pi", "greedy"): (
+        "slow", 50, "steps", None,
+        3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
     ),
-    "near-pi__i000__t0__ipopt-ms3": (
-        "slow",
-        50,
-        "steps",
-        None,
-        6.136978910358538e-06,
-        9.665383277825825,
-        0.1357448676669138,
+    ("near-pi", "ipopt-ms3"): (
+        "slow", 50, "steps", None,
+        6.136978910358538e-06, 9.665383277825825, 0.1357448676669138,
     ),
-    "near-pi__i000__t0__ipopt": (
-        "slow",
-        50,
-        "steps",
-        None,
-        6.136984956639805e-06,
-        9.665383433000988,
-        0.13574485530280375,
+    ("near-pi", "ipopt"): (
+        "slow", 50, "steps", None,
+        6.136984956639805e-06, 9.665383433000988, 0.13574485530280375,
     ),
-    "near-pi__i000__t0__mpc": (
-        "slow",
-        50,
-        "steps",
-        None,
-        3.0600211487345618e-06,
-        9.879260728943814,
-        0.13596040983496682,
+    ("near-pi", "mpc"): (
+        "slow", 50, "steps", None,
+        3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
     ),
-    "random__i000__t0__gradient": (
-        "slow",
-        50,
-        "steps",
-        None,
-        0.01786954904578553,
-        12.437717669352903,
-        0.09585981263724326,
+    ("random", "gradient"): (
+        "slow", 50, "steps", None,
+        0.01786954904578553, 12.437717669352903, 0.09585981263724326,
     ),
-    "random__i000__t0__greedy": (
-        "slow",
-        50,
-        "steps",
-        None,
-        1.3538817658127564e-06,
-        9.026944283828687,
-        0.1515639211722979,
+    ("random", "greedy"): (
+        "slow", 50, "steps", None,
+        1.3538817658127564e-06, 9.026944283828687, 0.1515639211722979,
     ),
-    "random__i000__t0__ipopt-ms3": (
-        "slow",
-        50,
-        "steps",
-        None,
-        1.750161480861028e-06,
-        8.154933960795173,
-        0.13886779907947255,
+    ("random", "ipopt-ms3"): (
+        "slow", 50, "steps", None,
+        1.750161480861028e-06, 8.154933960795173, 0.13886779907947255,
     ),
-    "random__i000__t0__ipopt": (
-        "slow",
-        50,
-        "steps",
-        None,
-        1.750161480861028e-06,
-        8.154933960795173,
-        0.13886779907947255,
+    ("random", "ipopt"): (
+        "slow", 50, "steps", None,
+        1.750161480861028e-06, 8.154933960795173, 0.13886779907947255,
     ),
-    "random__i000__t0__mpc": (
-        "slow",
-        50,
-        "steps",
-        None,
-        1.3538817658127564e-06,
-        9.026944283828687,
-        0.1515639211722979,
+    ("random", "mpc"): (
+        "slow", 50, "steps", None,
+        1.3538817658127564e-06, 9.026944283828687, 0.1515639211722979,
     ),
 }
+# fmt: on
 
 
 def _assert_pinned(got: dict, pinned: dict) -> None:
     assert sorted(got) == sorted(pinned)
-    for rid, want in pinned.items():
-        have = got[rid]
-        exact, floats = want[:-3], want[-3:]
-        assert have[: len(exact)] == exact, rid
-        for a, b in zip(have[len(exact) :], floats, strict=True):
-            assert a == pytest.approx(b, rel=1e-9, abs=0), rid
+    for key, want in pinned.items():
+        have = got[key]
+        assert have[:-3] == want[:-3], key
+        for a, b in zip(have[-3:], want[-3:], strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=0), key
 
 
 def test_small_studies_give_the_pinned_numbers(tmp_path):
-    """The same seeds give the same outcomes, steps and costs as the pipeline they were recorded
-    on (exact on outcomes and steps, 1e-9 relative on errors and costs)."""
+    """The same seeds give the same outcomes, steps and costs as the pipeline they were
+    recorded on (exact on outcomes and steps, 1e-9 relative on errors and costs)."""
     cfg = tiny_cfg()
-    studies.horizon_study(
-        cfg, out_dir=tmp_path, horizons=(1, 3), scenarios=(("random-rigid-4", 0),), steps=40
-    )
-    studies.monte_carlo(cfg, out_dir=tmp_path, n=4, per_class=1, steps=50, horizon=1)
+    grid = {"horizons": (1, 3), "scenarios": (("random-rigid-4", 0),), "steps": 40}
+    design = {"n": 4, "per_class": 1, "steps": 50, "horizon": 1}
+    studies.horizon_study(cfg, out_dir=tmp_path, **grid)
+    studies.monte_carlo(cfg, out_dir=tmp_path, **design)
 
-    def rows(study: str, with_outcome: bool) -> dict:
-        out = {}
-        for p in (tmp_path / "studies" / study / "runs").glob("*.json"):
-            r = json.loads(p.read_text())
-            t = (r["steps_run"], r["stop_reason"], r["steps_to_1e-6"])
-            t += (r["final_error"], r["total_cost"], r["energy"])
-            out[r["id"]] = ((studies.outcome(r),) if with_outcome else ()) + t
-        return out
+    def values(r: RunRecord) -> tuple:
+        return (r.steps_run, r.stop_reason, r.steps_to_1e_6, r.final_error, r.total_cost, r.energy)
 
-    _assert_pinned(rows("horizon", False), PINNED_HORIZON)
-    _assert_pinned(rows("monte_carlo", True), PINNED_MONTE_CARLO)
+    store = RunStore(tmp_path / "studies" / "horizon")
+    specs = studies.HorizonSettings.make(cfg, **grid).specs(["mpc", "ipopt"])
+    got = {(s.controller, s.horizon): values(store.read(s)) for s in specs}
+    _assert_pinned(got, PINNED_HORIZON)
+
+    store = RunStore(tmp_path / "studies" / "monte_carlo")
+    settings = studies.MonteCarloSettings.make(cfg, **design)
+    got = {}
+    for label, spec in settings.runs(settings.methods()):
+        rec = store.read(spec)
+        got[(spec.ic, label)] = (studies.outcome(rec), *values(rec))
+    _assert_pinned(got, PINNED_MONTE_CARLO)

@@ -8,11 +8,15 @@ the page, and a shown table's ``note`` says where the rest is.
 
 from __future__ import annotations
 
+import io
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from trajopt.errors import InputError
+from trajopt.jsonio import atomic_write_text, write_json
 from trajopt.tables import Table
 
 __all__ = ["FigureSpec", "StudyResult"]
@@ -75,3 +79,45 @@ class StudyResult:
     @property
     def failed_runs(self) -> int:
         return int(self.summary.get("failed_runs") or 0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything but the figures' drawing code, as JSON values: name, title, findings,
+        text, config, summary, and per table its key, title, CSV file and whether it is shown."""
+        return {
+            "name": self.name,
+            "title": self.title,
+            "findings": list(self.findings),
+            "text": list(self.text),
+            "config": dict(self.config),
+            "summary": dict(self.summary),
+            "tables": [
+                {"key": t.key, "title": t.title, "csv": _csv_name(t), "shown": shown}
+                for t, shown in [
+                    *((t, True) for t in self.tables),
+                    *((t, False) for t in self.csv_only),
+                ]
+            ],
+            "figures": [{"key": f.key, "caption": f.caption} for f in self.figures],
+        }
+
+    def save(self, out_dir: str | Path, figures: bool = True) -> list[Path]:
+        """Write every table as CSV, ``result.json`` (:meth:`to_dict`) and, with ``figures``,
+        every figure as SVG into ``out_dir``; return the paths written."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = [t.write_csv(out / _csv_name(t)) for t in (*self.tables, *self.csv_only)]
+        if figures:
+            for f in self.figures:
+                buf = io.StringIO()
+                f.render().savefig(buf, format="svg")
+                paths.append(atomic_write_text(out / f"{_safe(f.key)}.svg", buf.getvalue()))
+        paths.append(write_json(out / "result.json", self.to_dict()))
+        return paths
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]", "_", name) or "table"
+
+
+def _csv_name(t: Table) -> str:
+    return t.csv or f"{_safe(t.key or t.title)}.csv"
