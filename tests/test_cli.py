@@ -46,18 +46,20 @@ def scenario_file(tmp_path) -> Path:
 
 
 # ---------------------------------------------------------------------- subcommands run
-@pytest.mark.parametrize("command", [None, "simulate", "compare", "sweep", "report"])
+@pytest.mark.parametrize("command", [None, "simulate", "compare", "sweep", "study", "report"])
 def test_help(capsys, command):
     args = ["--help"] if command is None else [command, "--help"]
     rc, out, err = call(capsys, *args)
     assert rc == 0 and err == ""
     assert out.startswith("usage: trajopt" + ("" if command is None else f" {command}"))
     expected = {
-        None: ["simulate", "compare", "sweep", "report"],
+        None: ["simulate", "compare", "sweep", "study", "report"],
         "simulate": ["--scenario", "--controller", "--horizon", "--steps", "--seed", "--out",
                      "--stop-tol"],
         "compare": ["--controllers", "--horizon", "--out"],
         "sweep": ["--config", "--jobs", "--scheduler", "dask", "resume"],
+        "study": ["NAME", "horizon", "monte_carlo", "--quick", "--out", "--jobs", "--scheduler",
+                  "resumes", "result.json"],
         "report": ["--quick", "reports/"],
     }[command]  # fmt: skip
     for word in expected:
@@ -116,14 +118,50 @@ def test_non_rigid_warning_is_one_line(capsys):
 
 def test_compare_writes_table_and_csv(tmp_path, capsys):
     rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
-                        "gradient", "--steps", "12", "--out", str(tmp_path))  # fmt: skip
+                        "gradient,mpc", "--horizon", "2", "--steps", "60", "--out",
+                        str(tmp_path))  # fmt: skip
     assert rc == 0, err
-    assert "controller" in out and "final err" in out
+    for word in ("controller", "final err", "to 1e-3", "to 1e-6", "s to 1e-6", "mpc__H2"):
+        assert word in out, word
     with open(tmp_path / "compare.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert [r["controller"] for r in rows] == ["gradient"]
-    traj = Trajectory.load(tmp_path / "trajectory-gradient.npz")
-    assert float(rows[0]["final_error"]) == traj.final_error
+    assert [r["controller"] for r in rows] == ["gradient", "mpc"]
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    for row, name in zip(rows, ("gradient", "mpc__H2"), strict=True):
+        traj = Trajectory.load(tmp_path / f"trajectory-{name}.npz")  # the record's columns
+        assert float(row["final_error"]) == traj.final_error
+        for tol, key in ((1e-3, "1e_3"), (1e-6, "1e_6")):
+            k = traj.steps_to(tol)
+            assert row[f"steps_to_{key}"] == ("" if k is None else str(k))
+            if k is not None:  # controller time until that step: the sum of its step times
+                assert float(row[f"solve_s_to_{key}"]) == pytest.approx(
+                    float(np.sum(traj.solve_time[:k])), rel=1e-12
+                )
+    assert rows[1]["steps_to_1e_6"] != ""  # the MPC gets there within 60 steps
+    assert json.loads(rows[1]["status_counts"]) == {"optimal": int(rows[1]["steps_run"])}
+
+
+def test_compare_records_a_failed_run_and_exits_non_zero(tmp_path, capsys, monkeypatch):
+    from trajopt.runs import worker
+
+    real = worker.build_controller
+
+    def flaky(spec):
+        if spec.controller == "lqr":
+            raise RuntimeError("solver exploded")
+        return real(spec)
+
+    monkeypatch.setattr(worker, "build_controller", flaky)
+    rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
+                        "gradient,lqr", "--steps", "3", "--out", str(tmp_path))  # fmt: skip
+    assert rc == 1
+    assert err.strip().splitlines() == ["error: 1 of 2 runs failed (lqr: see its status)"]
+    assert "failed lqr: error: RuntimeError: solver exploded" in out
+    with open(tmp_path / "compare.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"] for r in rows] == ["ok", "error: RuntimeError: solver exploded"]
+    assert rows[1]["final_error"] == "" and (tmp_path / "trajectory-gradient.npz").is_file()
+    assert not (tmp_path / "trajectory-lqr.npz").exists()
 
 
 def test_compare_gradient_and_lqr(tmp_path, capsys):
@@ -161,6 +199,34 @@ def test_sweep_default_out_dir(tmp_path, capsys, monkeypatch):
     rc, _, err = call(capsys, "sweep", "--config", "s.toml")
     assert rc == 0, err
     assert (tmp_path / "sweeps" / "s" / "runs" / "random-rigid-3__s0__gradient.json").is_file()
+
+
+def test_study_subcommand_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
+    """``trajopt study horizon`` (on a tiny grid) prints its findings, writes its tables, figure
+    and result.json into DIR/studies/horizon and resumes from its run files."""
+    from trajopt.studies.horizon import HorizonSettings
+
+    make = HorizonSettings.make
+    tiny = {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 3}
+    monkeypatch.setattr(
+        HorizonSettings, "make", classmethod(lambda cls, cfg, **o: make(cfg, **{**tiny, **o}))
+    )
+    rc, out, err = call(capsys, "study", "horizon", "--quick", "--out", str(tmp_path),
+                        "--jobs", "1")  # fmt: skip
+    assert rc == 0, err
+    folder = tmp_path / "studies" / "horizon"
+    saved = json.loads((folder / "result.json").read_text())
+    assert saved["name"] == "horizon" and saved["findings"]
+    lines = out.splitlines()
+    assert lines[0] == "study 'horizon': MPC horizon study"
+    assert [ln.strip() for ln in lines[1 : 1 + len(saved["findings"])]] == saved["findings"]
+    assert "2 runs (2 computed, 0 already done, 0 failed)" in out
+    for name in ("horizon_summary.csv", "horizon_runs.csv", "horizon_1.svg", "runs.csv"):
+        assert (folder / name).stat().st_size > 0, name
+    assert len(list((folder / "runs").glob("*.json"))) == 2
+    rc, out, _ = call(capsys, "study", "horizon", "--quick", "--out", str(tmp_path),
+                      "--jobs", "1")  # fmt: skip
+    assert rc == 0 and "2 runs (0 computed, 2 already done, 0 failed)" in out
 
 
 def test_report_calls_build(tmp_path, capsys, monkeypatch):
@@ -291,6 +357,10 @@ BAD = [
     (["sweep", "--config", "{cfg_unknown}", "--jobs", "0"], ["--jobs", "in 1..1024"]),
     (["sweep", "--config", "x.toml", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
     (["report", "--quick", "--pages", "3"], ["unrecognized arguments"]),
+    (["study", "nope"], ["unknown study 'nope'", "horizon, monte_carlo"]),
+    (["study", "horizon", "--jobs", "0"], ["--jobs", "in 1..1024"]),
+    (["study", "horizon", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
+    (["study", "horizon", "--out", "{afile}"], ["--out", "afile.toml is not a directory"]),
     (["frobnicate"], ["invalid choice: 'frobnicate'"]),
     ([], ["required", "COMMAND"]),
 ]  # fmt: skip

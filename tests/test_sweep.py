@@ -1,5 +1,6 @@
 """Sweeps: config validation (with a hypothesis fuzz), pure runs, atomic result files, resume,
-interruption by SIGINT/SIGTERM and SIGKILL of a worker with real subprocesses, and Dask."""
+interruption by SIGINT/SIGTERM and SIGKILL of a worker with real subprocesses, and Dask (the
+pipeline under them, trajopt.runs, is tested on its own in test_runs.py)."""
 
 from __future__ import annotations
 
@@ -18,9 +19,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trajopt import sweep
+from trajopt import jsonio, sweep
 from trajopt.controllers import CONTROLLERS, BearingGradient
 from trajopt.errors import InputError
+from trajopt.runs import faults
 from trajopt.scenario import named, paper_rigid
 from trajopt.simulate import simulate
 from trajopt.sweep import (
@@ -99,9 +101,9 @@ def test_scenario_file_relative_to_config(tmp_path):
     spec = cfg.specs()[0]
     assert Path(spec.scenario) == (tmp_path / "sub" / "mine.toml").resolve()
     r = run_spec(spec)
-    assert r["status"] == "ok" and r["seed"] is None
+    assert r.status == "ok" and r.spec.seed is None
     oracle = simulate(paper_rigid(3), BearingGradient(), steps=5)
-    assert r["final_error"] == oracle.final_error
+    assert r.final_error == oracle.final_error
 
 
 @pytest.mark.parametrize(
@@ -241,32 +243,35 @@ def test_fuzz_config_file_text(tmp_path, text):
 
 # ---------------------------------------------------------------------- runs and files
 def test_run_spec_is_pure_and_matches_simulate():
-    spec = RunSpec("random-rigid-4", 2, "gradient", steps=40, stop_tol=1e-12)
+    spec = RunSpec(scenario="random-rigid-4", seed=2, controller="gradient", steps=40,
+                   stop_tol=1e-12)  # fmt: skip
     assert spec.id == "random-rigid-4__s2__gradient"
     a, b = run_spec(spec), run_spec(spec)
-    for key in a:
+    row_a, row_b = a.row(), b.row()
+    for key in row_a:
         if not sweep.is_timing_column(key):
-            assert a[key] == b[key], key
+            assert row_a[key] == row_b[key], key
+    assert a.error_series == b.error_series
     traj = simulate(named("random-rigid-4", 2), BearingGradient(), steps=40, stop_tol=1e-12)
-    assert a["status"] == "ok"
-    assert a["final_error"] == traj.final_error
-    assert a["energy"] == traj.cost_energy
-    assert a["total_cost"] == traj.total_cost
-    assert a["steps_run"] == traj.n_steps
-    assert json.loads(a["status_counts"]) == {"optimal": traj.n_steps}
-    assert RunSpec("paper", 0, "mpc", 5).id == "paper__s0__mpc__H5"
+    assert a.status == "ok"
+    assert a.final_error == traj.final_error
+    assert a.energy == traj.cost_energy
+    assert a.total_cost == traj.total_cost
+    assert a.steps_run == traj.n_steps
+    assert a.status_counts == {"optimal": traj.n_steps}
+    assert RunSpec(scenario="paper", seed=0, controller="mpc", horizon=5).id == "paper__s0__mpc__H5"
 
 
 def test_atomic_write_leaves_old_file_or_new(tmp_path, monkeypatch):
     path = tmp_path / "r.json"
-    sweep.atomic_write_text(path, "old")
+    jsonio.atomic_write_text(path, "old")
 
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(sweep.os, "replace", boom)
+    monkeypatch.setattr(jsonio.os, "replace", boom)
     with pytest.raises(KeyboardInterrupt):
-        sweep.atomic_write_text(path, "new")
+        jsonio.atomic_write_text(path, "new")
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
 
@@ -284,10 +289,9 @@ def test_failing_controller_is_a_result_not_a_crash(tmp_path, monkeypatch):
     monkeypatch.setattr(ctrl, "make_controller", flaky)
     cfg = small_config(scenarios=["paper-rigid"], seeds=[0], controllers=["gradient", "lqr"])
     res = run_sweep(cfg, tmp_path, progress=False)
-    by_id = {r["id"]: r for r in res.results}
-    assert by_id["paper-rigid__s0__gradient"]["status"] == "ok"
-    assert by_id["paper-rigid__s0__lqr"]["status"] == "error: RuntimeError: solver exploded"
-    assert by_id["paper-rigid__s0__lqr"]["final_error"] is None
+    assert res.record("paper-rigid__s0__gradient").status == "ok"
+    assert res.record("paper-rigid__s0__lqr").status == "error: RuntimeError: solver exploded"
+    assert res.record("paper-rigid__s0__lqr").final_error is None
     assert res.failed == ["paper-rigid__s0__lqr"]
     rows = read_csv(res.csv)
     assert [r["status"] for r in rows] == ["ok", "error: RuntimeError: solver exploded"]
@@ -316,10 +320,9 @@ def test_run_whose_steps_fail_is_listed(tmp_path, monkeypatch):
     monkeypatch.setattr(ctrl, "make_controller", flaky)
     cfg = small_config(scenarios=["paper-rigid"], seeds=[0], controllers=["gradient", "lqr"])
     res = run_sweep(cfg, tmp_path, progress=False)
-    by_id = {r["id"]: r for r in res.results}
-    bad = by_id["paper-rigid__s0__lqr"]
-    assert bad["status"] == "ok" and bad["failures"] == bad["steps_run"] > 0
-    assert "error: RuntimeError" in bad["status_counts"]
+    bad = res.record("paper-rigid__s0__lqr")
+    assert bad.status == "ok" and bad.failures == bad.steps_run > 0
+    assert bad.status_counts == {"error: RuntimeError": bad.steps_run}
     assert res.failed == [] and res.with_failed_steps == ["paper-rigid__s0__lqr"]
 
 
@@ -356,24 +359,29 @@ def test_resume_recomputes_only_the_missing_run(tmp_path):
     assert read_csv(out / "results.csv") == rows_after
 
 
-def test_resume_over_results_of_other_code_warns(tmp_path):
-    """Results stored by other trajopt code are kept (a sweep is a cache of expensive runs) but
-    never silently: resuming over them warns, naming a run and where to delete."""
+@pytest.mark.parametrize("where", ["spec", "record"])
+def test_results_of_other_code_are_recomputed_with_a_warning(tmp_path, where):
+    """A stored run is reused only for an equal spec, the code fingerprint included, and only
+    when that code computed it: a run of other trajopt code is recomputed, and the sweep says
+    so (naming a run) rather than silently spending the time."""
     cfg = small_config()
     out = tmp_path / "out"
     run_sweep(cfg, out, jobs=1, progress=False)
     victim = out / "runs" / "paper-rigid__s1__gradient.json"
     rec = json.loads(victim.read_text())
-    assert rec["code"] == sweep.code_fingerprint()
-    rec["code"] = "0123456789abcdef"
+    assert rec["code"] == rec["spec"]["code"] == sweep.code_fingerprint()
+    if where == "spec":
+        rec["spec"]["code"] = "0123456789abcdef"
+    else:
+        rec["code"] = "0123456789abcdef"
     victim.write_text(json.dumps(rec))
     with pytest.warns(UserWarning, match=r"1 stored results \(e.g. paper-rigid__s1__gradient\)"):
         again = run_sweep(cfg, out, jobs=1, progress=False)
-    assert again.computed == []
+    assert again.computed == ["paper-rigid__s1__gradient"]
+    assert json.loads(victim.read_text())["code"] == sweep.code_fingerprint()
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the same code: no warning
-        victim.unlink()
-        run_sweep(cfg, out, jobs=1, progress=False)
+        assert run_sweep(cfg, out, jobs=1, progress=False).computed == []
 
 
 def test_user_temp_files_are_not_deleted_and_no_stale_table_is_left(tmp_path):
@@ -396,15 +404,15 @@ def test_user_temp_files_are_not_deleted_and_no_stale_table_is_left(tmp_path):
         raise KeyboardInterrupt
 
     (out / "runs" / f"{cfg.specs()[0].id}.json").unlink()
-    import trajopt.sweep as sw
+    import trajopt.runs.worker as ex
 
-    orig = sw.execute
-    sw.execute = interrupted
+    orig = ex.execute
+    ex.execute = interrupted
     try:
         with pytest.raises(sweep.SweepInterrupted):
             run_sweep(cfg, out, jobs=1, progress=False)
     finally:
-        sw.execute = orig
+        ex.execute = orig
     assert not (out / "results.csv").exists()
 
 
@@ -416,7 +424,7 @@ def test_changed_spec_or_corrupt_file_is_recomputed(tmp_path):
     assert res.computed == ["paper-rigid__s0__gradient"]
     res = run_sweep(small_config(steps=31), out, progress=False)  # another spec: all redone
     assert len(res.computed) == 4
-    assert {r["steps_run"] for r in res.results} == {31}
+    assert {r.steps_run for r in res.records} == {31}
 
 
 def test_save_trajectories(tmp_path):
@@ -425,7 +433,7 @@ def test_save_trajectories(tmp_path):
     from trajopt.simulate import Trajectory
 
     traj = Trajectory.load(tmp_path / "trajectories" / "random-rigid-4__s0__gradient.npz")
-    assert traj.final_error == res.results[0]["final_error"]
+    assert traj.final_error == res.records[0].final_error
 
 
 def test_joblib_processes_give_the_in_process_numbers(tmp_path):
@@ -433,9 +441,10 @@ def test_joblib_processes_give_the_in_process_numbers(tmp_path):
     a = run_sweep(cfg, tmp_path / "a", jobs=1, progress=False)
     b = run_sweep(cfg, tmp_path / "b", jobs=2, progress=False)
     assert sorted(b.computed) == sorted(a.computed)
-    for ra, rb in zip(a.results, b.results, strict=True):
-        assert ra["id"] == rb["id"]
-        assert ra["final_error"] == rb["final_error"] and ra["energy"] == rb["energy"]
+    for ra, rb in zip(a.records, b.records, strict=True):
+        assert ra.id == rb.id
+        assert ra.final_error == rb.final_error and ra.energy == rb.energy
+        assert ra.error_series == rb.error_series
 
 
 def test_dask_local_cluster_gives_the_same_numbers(tmp_path):
@@ -464,10 +473,10 @@ def test_dask_local_cluster_gives_the_same_numbers(tmp_path):
                    str(tmp_path / "dask"), "--no-progress"])  # fmt: skip
     assert rc == 0
     dask_rows = read_csv(tmp_path / "dask" / "results.csv")
-    assert [r["id"] for r in dask_rows] == [r["id"] for r in local.results]
-    for r, d in zip(local.results, dask_rows, strict=True):
-        assert float(d["final_error"]) == pytest.approx(r["final_error"], rel=1e-12, abs=1e-12)
-        assert float(d["energy"]) == pytest.approx(r["energy"], rel=1e-12, abs=1e-12)
+    assert [r["id"] for r in dask_rows] == [r.id for r in local.records]
+    for r, d in zip(local.records, dask_rows, strict=True):
+        assert float(d["final_error"]) == pytest.approx(r.final_error, rel=1e-12, abs=1e-12)
+        assert float(d["energy"]) == pytest.approx(r.energy, rel=1e-12, abs=1e-12)
         assert d["status"] == "ok"
     assert_clean(tmp_path / "dask")
 
@@ -648,19 +657,19 @@ def test_fault_kind_of_real_exception_classes(case):
     cases = _fault_cases()
     assert len(cases) == 11
     name, exc, kind = cases[case]
-    assert sweep._fault_kind(exc) == kind, name
+    assert faults.fault_kind(exc) == kind, name
 
 
 def test_fault_place_prefers_trajopt_frames_and_reads_remote_tracebacks():
-    import trajopt.sweep as mod
+    import trajopt.runs.driver as mod
 
     remote = RuntimeError(
         f'Traceback:\n  File "{mod.__file__}", line 123, in _run\n'
         '  File "/usr/lib/python3/json/encoder.py", line 200, in encode\nTypeError: x'
     )
     exc = _raised(TypeError("x"), remote)  # joblib re-raises with the worker's text as cause
-    assert sweep._fault_place(exc) == "sweep.py:123"
-    assert sweep._fault_place(TypeError("never raised")) == ""
+    assert faults.fault_place(exc) == "driver.py:123"
+    assert faults.fault_place(TypeError("never raised")) == ""
 
 
 def test_two_sweeps_never_share_an_output_directory(tmp_path):
@@ -669,7 +678,7 @@ def test_two_sweeps_never_share_an_output_directory(tmp_path):
     run_sweep(small_config(), tmp_path, progress=False)
     with open(tmp_path / ".lock", "a") as f:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(SweepError, match="another sweep is running"):
+        with pytest.raises(SweepError, match="another trajopt process is running"):
             run_sweep(small_config(), tmp_path, progress=False)
     assert run_sweep(small_config(), tmp_path, progress=False).computed == []
 
@@ -684,5 +693,5 @@ def test_scenario_file_edited_during_a_sweep_is_not_run_under_the_old_hash(tmp_p
     spec = cfg.specs()[0]
     assert sweep.build_scenario(spec).n == 7
     paper_rigid(1).save(path)  # edited after the configuration was read
-    with pytest.raises(InputError, match="changed since the sweep was configured"):
+    with pytest.raises(InputError, match="changed since the runs were configured"):
         sweep.build_scenario(spec)

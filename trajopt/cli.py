@@ -1,4 +1,5 @@
-"""The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep``, ``report`` and ``bench``.
+"""The ``trajopt`` command line: ``simulate``, ``compare``, ``sweep``, ``study``, ``report`` and
+``bench``.
 
 Bad input (a missing or malformed file, a wrong type in a TOML key, an unknown scenario or
 controller, a bad number, an unknown option: :class:`trajopt.errors.InputError`) prints exactly
@@ -6,7 +7,7 @@ one line ``error: ...`` on stderr and exits with status 2, never a traceback. An
 is a fault of the program: one line ``internal error: ...`` and status 1 (``TRAJOPT_TRACEBACK=1``
 adds the traceback). Python warnings (for example a non-rigid scenario) print
 as one ``warning: ...`` line each. Ctrl-C prints ``error: interrupted`` and exits with 130; an
-interrupted sweep says how many runs finished and exits with 128 + the signal number.
+interrupted sweep or study says how many runs finished and exits with 128 + the signal number.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ pin_blas_threads()  # before numpy loads: one BLAS thread unless the environment
 
 from trajopt.controllers import CONTROLLERS  # noqa: E402
 from trajopt.errors import InputError  # noqa: E402
+from trajopt.runs import MAX_JOBS  # noqa: E402
 from trajopt.scenario import MAX_HORIZON, MAX_STEPS  # noqa: E402
-from trajopt.sweep import MAX_JOBS  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -163,9 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "compare",
         help="several controllers on one scenario",
-        description="Run several controllers on the same scenario; print one table and, with "
-        "--out, write compare.csv, one trajectory file per controller and one figure set. "
-        "--horizon applies to the controllers that take one (mpc, ipopt).",
+        description="Run several controllers on the same scenario; print one table (steps and "
+        "controller time to bearing error 1e-3 and 1e-6, cost, step time) and, with --out, "
+        "write compare.csv (every field of every run), one trajectory file per controller and "
+        "one figure set. --horizon applies to the controllers that take one (mpc, ipopt).",
     )
     _add_scenario_args(p)
     p.add_argument(
@@ -206,6 +208,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retry-failed", action="store_true", help="recompute runs recorded as failed")
     _add_progress(p)
     p.set_defaults(func=cmd_sweep)
+
+    from trajopt.studies.registry import STUDIES
+
+    p = sub.add_parser(
+        "study",
+        help="run one study (" + ", ".join(STUDIES) + ")",
+        description="Run one registered study: "
+        + "; ".join(f"{e.name}: {e.help}" for e in STUDIES.values())
+        + ". Its run files go to DIR/studies/NAME/runs (running it again resumes, and a later "
+        "'trajopt report --out DIR' reuses them); its tables (CSV), figures (SVG) and "
+        "result.json (findings, summary) to DIR/studies/NAME. Prints the findings.",
+    )
+    p.add_argument("name", metavar="NAME", help="the study: " + ", ".join(STUDIES))
+    p.add_argument("--quick", action="store_true", help="the small design (a few minutes)")
+    p.add_argument(
+        "--seed", type=_int_at_least(0, "seed"), default=0, help="seed of scenarios and starts"
+    )
+    p.add_argument(
+        "--out", type=Path, default=Path("reports"), metavar="DIR", help="default reports/"
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=None,
+        metavar="J",
+        help="parallel local processes (joblib/loky; default 2, 1 = in-process, -1 = all cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask cluster, e.g. tcp://HOST:8786 (DIR on a filesystem the workers share)",
+    )
+    _add_progress(p)
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser(
         "report",
@@ -368,9 +406,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_spec_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario part of a run spec for ``--scenario`` and ``--seed``: a built-in name and
+    seed, or the resolved file and the SHA-256 of its bytes."""
+    import hashlib
+
+    from trajopt.runs import is_scenario_file
+
+    if is_scenario_file(args.scenario):
+        path = Path(args.scenario).resolve()
+        return {
+            "scenario": str(path),
+            "scenario_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        }
+    return {"scenario": args.scenario, "seed": 0 if args.seed is None else args.seed}
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
-    from trajopt.simulate import simulate
-    from trajopt.sweep import COLUMNS, HORIZON_CONTROLLERS, write_results_csv
+    from trajopt.runs import HORIZON_CONTROLLERS, RunSpec, RunStore, compute
 
     names = [c.strip() for c in args.controllers.split(",")]
     for c in names:
@@ -388,73 +441,72 @@ def cmd_compare(args: argparse.Namespace) -> int:
             f"--horizon: none of {', '.join(names)} takes a horizon "
             f"(only {', '.join(HORIZON_CONTROLLERS)} do)"
         )
-    controllers = [
-        _make_controller(c, args.horizon if c in HORIZON_CONTROLLERS else None) for c in names
-    ]
+    horizons = [args.horizon if c in HORIZON_CONTROLLERS else None for c in names]
+    for c, h in zip(names, horizons, strict=True):
+        _make_controller(c, h)  # a bad option is refused before anything runs
     if args.out is not None:
         _make_out_dir(args.out)
-    scenario = _load_scenario(args)
+    scenario = _load_scenario(args)  # its warnings (rigidity) once, here
     steps = scenario.steps if args.steps is None else args.steps
-    trajs, rows = [], []
-    for name, ctrl in zip(names, controllers, strict=True):
-        traj = simulate(
-            scenario, ctrl, steps=steps, stop_tol=args.stop_tol, progress=_progress(args)
-        )
-        s = _summary(traj, scenario)
-        h = args.horizon if name in HORIZON_CONTROLLERS else None
-        rows.append(
-            {
-                "id": name if h is None else f"{name}__H{h}",
-                "scenario": scenario.name,
-                "seed": scenario.seed,
-                "controller": name,
-                "horizon": h,
-                "status": "ok",
-                "steps": steps,
-                "stop_tol": args.stop_tol,
-                **{k: v for k, v in s.items() if k in COLUMNS or k.startswith("mean_")},
-                "status_counts": json.dumps(s["status_counts"]),
-            }
-        )
+    where = _scenario_spec_fields(args)
+    records, trajs, short = [], [], []
+    for name, h in zip(names, horizons, strict=True):
+        spec = RunSpec(controller=name, horizon=h, steps=steps, stop_tol=args.stop_tol, **where)
+        record, traj = compute(spec, progress=_progress(args))
+        records.append(record)
         trajs.append(traj)
+        short.append(name if h is None else f"{name}__H{h}")
+        if record.warnings:
+            warnings.warn(
+                f"{short[-1]}: {record.warnings} warnings during the run (most frequent: "
+                f"{record.warning_messages[0]})",
+                stacklevel=1,
+            )
     rep = scenario.rigidity()
     print(f"scenario {scenario.name}: n = {scenario.n}, m = {scenario.m}; {rep.summary()}")
-    header = (
-        "controller",
-        "steps",
-        "stop",
-        "final err",
-        "to 1e-6",
-        "energy",
-        "cost",
-        "med ms",
-        "fail",
-    )
+    header = ("controller", "steps", "stop", "final err", "to 1e-3", "to 1e-6", "s to 1e-6",
+              "energy", "cost", "med ms", "fail")  # fmt: skip
     table = [header]
-    for r in rows:
-        med = r["median_solve_s"]
+    for name, r in zip(short, records, strict=True):
+        if not r.ok:
+            table.append((name, "-", "error", *("-",) * (len(header) - 3)))
+            continue
+        med = r.median_step_s
         table.append(
             (
-                r["id"],
-                str(r["steps_run"]),
-                r["stop_reason"].split(":")[0],
-                _fmt(r["final_error"], ".2e"),
-                _fmt(r["steps_to_1e-6"]),
-                _fmt(r["energy"], ".4g"),
-                _fmt(r["total_cost"], ".4g"),
+                name,
+                str(r.steps_run),
+                str(r.stop_reason).split(":")[0],
+                _fmt(r.final_error, ".2e"),
+                _fmt(r.steps_to_1e_3),
+                _fmt(r.steps_to_1e_6),
+                _fmt(r.solve_s_to_1e_6, ".3g"),
+                _fmt(r.energy, ".4g"),
+                _fmt(r.total_cost, ".4g"),
                 "-" if med is None else f"{med * 1e3:.3g}",
-                str(r["failures"]),
+                str(r.failures),
             )
         )
     widths = [max(len(row[k]) for row in table) for k in range(len(header))]
     for row in table:
         print("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip())
+    for name, r in zip(short, records, strict=True):
+        if not r.ok:
+            print(f"  failed {name}: {r.status}")
     if args.out is not None:
-        write_results_csv(args.out / "compare.csv", rows)
-        for r, traj in zip(rows, trajs, strict=True):
-            traj.save(args.out / f"trajectory-{r['id']}.npz")
-        figures = _save_figures(trajs, scenario, args.out)
-        print(f"saved {args.out}/compare.csv, {len(trajs)} trajectories, {len(figures)} figures")
+        RunStore.write_csv(args.out / "compare.csv", records)
+        done = [(n, t) for n, t in zip(short, trajs, strict=True) if t is not None]
+        for name, traj in done:
+            traj.save(args.out / f"trajectory-{name}.npz")
+        figures = _save_figures([t for _, t in done], scenario, args.out) if done else []
+        print(f"saved {args.out}/compare.csv, {len(done)} trajectories, {len(figures)} figures")
+    failed = [n for n, r in zip(short, records, strict=True) if not r.ok]
+    if failed:
+        print(
+            f"error: {len(failed)} of {len(records)} runs failed ({failed[0]}: see its status)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
     return 0
 
 
@@ -470,14 +522,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         progress=None if args.progress is None else args.progress,
         retry_failed=args.retry_failed,
     )
-    total = len(res.results)
+    total = len(res.records)
     print(
         f"sweep '{config.name}': {total} runs ({len(res.computed)} computed, "
         f"{len(res.skipped)} already done, {len(res.failed)} failed); results in {res.csv}"
     )
-    by_id = {r["id"]: r for r in res.results}
     for rid in res.failed[:10]:
-        print(f"  failed {rid}: {by_id[rid]['status']}")
+        print(f"  failed {rid}: {res.record(rid).status}")
     if res.failed:
         warnings.warn(
             f"{len(res.failed)} of {total} runs failed (see the status column; "
@@ -488,8 +539,41 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if partial:
         warnings.warn(
             f"{len(partial)} of {total} runs completed with failed steps (e.g. {partial[0]}: "
-            f"{by_id[partial[0]].get('failures')} steps; see the failures and status_counts "
+            f"{res.record(partial[0]).failures} steps; see the failures and status_counts "
             "columns)",
+            stacklevel=1,
+        )
+    return 0
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from trajopt.studies import StudyConfig
+    from trajopt.studies.registry import get
+
+    study = get(args.name)  # an unknown name is one error line
+    _make_out_dir(args.out)
+    cfg = StudyConfig(
+        quick=args.quick,
+        seed=args.seed,
+        jobs=args.jobs,
+        progress=_progress(args),
+        out_dir=args.out,
+        scheduler=args.scheduler,
+    )
+    result = study(cfg, out_dir=args.out)
+    folder = args.out / "studies" / args.name
+    paths = result.save(folder)
+    s = result.summary
+    print(f"study '{args.name}': {result.title}")
+    for sentence in result.findings:
+        print(f"  {sentence}")
+    print(
+        f"{s.get('runs', 0)} runs ({s.get('computed', 0)} computed, {s.get('skipped', 0)} already "
+        f"done, {result.failed_runs} failed); {len(paths)} files in {folder}"
+    )
+    if result.failed_runs:
+        warnings.warn(
+            f"{result.failed_runs} runs of study '{args.name}' failed (see runs.csv, status)",
             stacklevel=1,
         )
     return 0
@@ -570,7 +654,7 @@ def _describe_os_error(exc: OSError) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``trajopt`` command line; return the exit status."""
-    from trajopt.sweep import SweepError, SweepInterrupted
+    from trajopt.runs import RunError, RunInterrupted
 
     parser = build_parser()
     with warnings.catch_warnings():
@@ -584,10 +668,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except UsageError as exc:
             print(f"error: {_one_line(str(exc))}", file=sys.stderr)
             return EXIT_USAGE
-        except SweepInterrupted as exc:
+        except RunInterrupted as exc:
             print(f"error: {_one_line(str(exc))}", file=sys.stderr)
             return 128 + exc.signum
-        except SweepError as exc:
+        except RunError as exc:
             print(f"error: {_one_line(str(exc))}", file=sys.stderr)
             return EXIT_FAILURE
         except KeyboardInterrupt:
