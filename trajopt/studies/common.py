@@ -29,6 +29,7 @@ __all__ = [
     "ms",
     "run_study",
     "table",
+    "tol_text",
 ]
 
 
@@ -93,6 +94,17 @@ def fmax(values: Iterable[Any]) -> float | None:
     """Largest finite value (``None`` if there are none)."""
     v = _finite(values)
     return max(v) if v else None
+
+
+def tol_text(x: float) -> str:
+    """A tolerance as people write it: ``1e-6``, not Python's ``1e-06``.
+
+    >>> tol_text(1e-6), tol_text(1e-10), tol_text(2.5e-3)
+    ('1e-6', '1e-10', '2.5e-3')
+    """
+    mant, exp = f"{x:.6e}".split("e")
+    mant = mant.rstrip("0").rstrip(".")
+    return f"{mant}e{int(exp)}"
 
 
 def ms(x: Any) -> float | None:

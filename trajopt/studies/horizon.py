@@ -18,7 +18,7 @@ from typing import Any
 
 from trajopt.provenance import code_fingerprint
 from trajopt.runs import RunRecord, RunSpec
-from trajopt.studies.common import Method, allowed, fmax, median, ms, run_study, table
+from trajopt.studies.common import Method, allowed, fmax, median, ms, run_study, table, tol_text
 from trajopt.studies.config import jobs_of, study_dir
 from trajopt.studies.figures import draw_horizon
 from trajopt.studies.result import FigureSpec, StudyResult
@@ -299,7 +299,7 @@ def horizon_study(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
         f"Grid: H in {{{', '.join(map(str, settings.horizons))}}} for "
         f"{', '.join(_NAMES.get(m, m) for m in methods) or 'no controller'} (default options) "
         f"on {scen}: {len(specs)} closed-loop runs on the exact plant, each stopped once the "
-        f"bearing error is below {settings.stop_tol:g} or at its step cap "
+        f"bearing error is below {tol_text(settings.stop_tol)} or at its step cap "
         f"({settings.caps_text()}).",
         "Time per step is the wall time of the controller's step over steps 1.. (step 0 holds "
         f"one-off set-up), measured with {jobs_of(cfg)} runs in parallel; time to 1e-6 sums the "

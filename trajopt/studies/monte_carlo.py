@@ -27,7 +27,7 @@ from trajopt.runs.initial import (
     NEAR_PI_DELTA,
     NEAR_PI_POSITION_NOISE,
 )
-from trajopt.studies.common import Method, allowed, fmax, median, ms, run_study, table
+from trajopt.studies.common import Method, allowed, fmax, median, ms, run_study, table, tol_text
 from trajopt.studies.config import jobs_of, study_dir
 from trajopt.studies.figures import draw_error_curves, draw_final_errors
 from trajopt.studies.outcomes import (
@@ -247,11 +247,6 @@ def _run_row(label: str, r: RunRecord) -> list[Any]:
     ]
 
 
-def _tol(x: float) -> str:
-    """``1e-6`` rather than Python's ``1e-06``."""
-    return f"{x:.0e}".replace("e-0", "e-")
-
-
 def _keys(keys: Sequence[tuple[str, int]], limit: int = 6) -> str:
     s = ", ".join(f"{c} #{i}" for c, i in keys[:limit])
     return s + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
@@ -272,7 +267,7 @@ def monte_carlo_findings(
         rs = [r for m, r in runs if m == lab]
         counts.append(f"{lab} {sum(bool(succeeded(r)) for r in rs)}")
     out = [
-        f"Of {n_ic} initial conditions, bearing error {_tol(SUCCESS_TOL)} was reached within "
+        f"Of {n_ic} initial conditions, bearing error {tol_text(SUCCESS_TOL)} was reached within "
         f"{settings.steps} steps from: " + ", ".join(counts) + "."
     ]
     for d in found[:1]:  # the convex MPC against single-start IPOPT
@@ -280,7 +275,8 @@ def monte_carlo_findings(
             out.append(f"{d.a} and {d.b} never disagreed on success.")
         else:
             out.append(
-                f"{d.a} and {d.b} disagreed on {d.total} initial conditions: {d.a} alone "
+                f"{d.a} and {d.b} disagreed on {d.total} initial condition"
+                f"{'s' if d.total > 1 else ''}: {d.a} alone "
                 f"succeeded on {len(d.a_only)}, {d.b} alone on {len(d.b_only)}."
             )
     if "mpc" in labels:
@@ -290,12 +286,12 @@ def monte_carlo_findings(
         ub = failure_upper_bound(fails, len(rs))
         if stalled:
             out.append(
-                f"ConvexMPC stalled on {stalled} initial conditions, a counterexample to "
-                "guaranteed convergence as the paper states it."
+                f"ConvexMPC stalled on {stalled} initial condition{'s' if stalled > 1 else ''}, "
+                "a counterexample to guaranteed convergence as the paper states it."
             )
         else:
             out.append(
-                f"ConvexMPC never stalled; the probability that it misses {_tol(SUCCESS_TOL)} "
+                f"ConvexMPC never stalled; the probability that it misses {tol_text(SUCCESS_TOL)} "
                 f"within the budget is below {ub:.1%} at 95% confidence on this distribution."
             )
     return out
@@ -315,7 +311,7 @@ def _design_text(settings: MonteCarloSettings, n_runs: int) -> str:
         f"IpoptMPC(H = {settings.horizon}); {settings.multistart} = the same with "
         f"{settings.starts} starts per step; greedy = GreedyRelaxation; gradient = "
         f"BearingGradient. {n_runs} runs of at most {settings.steps} steps, each stopped below "
-        f"{SUCCESS_TOL:g}."
+        f"{tol_text(SUCCESS_TOL)}."
     )
 
 
@@ -385,7 +381,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
             "Monte Carlo, per method",
             MC_SUMMARY_COLUMNS,
             [_summary_row(lab, of(lab)) for lab in labels],
-            caption=f"Success: bearing error below {SUCCESS_TOL:g} within {settings.steps} "
+            caption=f"Success: bearing error below {tol_text(SUCCESS_TOL)} within {settings.steps} "
             "steps. Stalled and the other endings: see the text. Medians of steps, time and "
             "energy over the successful runs; time to 1e-6 sums the controller's step times.",
             note="Per class: monte_carlo_by_class.csv; one row per run: monte_carlo_runs.csv.",
@@ -451,7 +447,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
                 "monte_carlo_1",
                 draw_final_errors(mc_runs, settings.classes, labels),
                 "Final bearing error of every run per initial-condition class and method (log "
-                f"scale; dotted: the success threshold {SUCCESS_TOL:g}; boxes: quartiles).",
+                f"scale; dotted: the success threshold {tol_text(SUCCESS_TOL)}; boxes: quartiles).",
             ),
             FigureSpec(
                 "monte_carlo_2",
