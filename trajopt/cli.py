@@ -216,9 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="run one study (" + ", ".join(STUDIES) + ")",
         description="Run one registered study: "
         + "; ".join(f"{e.name}: {e.help}" for e in STUDIES.values())
-        + ". Its run files go to DIR/studies/NAME/runs (running it again resumes, and a later "
-        "'trajopt report --out DIR' reuses them); its tables (CSV), figures (SVG) and "
-        "result.json (findings, summary) to DIR/studies/NAME. Prints the findings.",
+        + ". Its run files go to DIR/studies/NAME/runs (running it again resumes, and "
+        "'trajopt report --out DIR' reuses the runs of the same design, --quick or not); its "
+        "tables (CSV), figures (SVG) and result.json (findings, summary) to DIR/studies/NAME. "
+        "Prints the findings.",
     )
     p.add_argument("name", metavar="NAME", help="the study: " + ", ".join(STUDIES))
     p.add_argument("--quick", action="store_true", help="the small design (a few minutes)")
