@@ -1,4 +1,4 @@
-"""Figures of formations and closed-loop runs (paper Section V, Figs. 1-4).
+"""Still figures of formations and closed-loop runs (paper Section V, Figs. 1-4).
 
 Every function builds on :class:`matplotlib.figure.Figure` directly (no pyplot state, safe under
 the Agg backend and in worker processes), returns the Figure it drew on and never calls
@@ -455,3 +455,18 @@ def save_trajectory_figures(
         fig.savefig(path, dpi=130)
         paths.append(path)
     return paths
+
+
+__all__ = [
+    "DESIRED_COLOR",
+    "FINAL_COLOR",
+    "QUANTITIES",
+    "TRIAD_COLORS",
+    "apply_similarity",
+    "figure_formation",
+    "figure_timeseries",
+    "plot_formation",
+    "save_trajectory_figures",
+    "shape_residual",
+    "similarity_align",
+]
