@@ -5,6 +5,15 @@ formation aligned by similarity, time series); :mod:`trajopt.plots.animation` an
 Every name is importable from ``trajopt.plots`` directly.
 """
 
+from trajopt.plots.animation import (
+    AnimationScene,
+    FormationAnimation,
+    animate,
+    animation_path,
+    animation_scene,
+    frame_steps,
+    save_animation,
+)
 from trajopt.plots.static import (
     DESIRED_COLOR,
     FINAL_COLOR,
@@ -20,6 +29,13 @@ from trajopt.plots.static import (
 )
 
 __all__ = [
+    "AnimationScene",
+    "FormationAnimation",
+    "animate",
+    "animation_path",
+    "animation_scene",
+    "frame_steps",
+    "save_animation",
     "DESIRED_COLOR",
     "FINAL_COLOR",
     "QUANTITIES",

@@ -122,13 +122,19 @@ def _set_equal_3d(ax: Axes3D, points: Array) -> None:
     prev = getattr(ax, "_trajopt_points", None)
     pts = points if prev is None else np.vstack([prev, points])
     ax._trajopt_points = pts  # type: ignore[attr-defined]
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    lim = _cube_limits(pts)
+    ax.set_xlim(*lim[0])
+    ax.set_ylim(*lim[1])
+    ax.set_zlim(*lim[2])
+    ax.set_box_aspect((1, 1, 1))
+
+
+def _cube_limits(points: Array) -> Array:
+    """Limits ``(3, 2)`` of a cube holding ``points`` with a 10% margin (equal scale on x, y, z)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
     c = 0.5 * (lo + hi)
     r = 0.55 * float(np.max(hi - lo)) or 1.0
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1))
+    return np.stack([c - r, c + r], axis=1)
 
 
 def _auto_triad_scale(positions: Array, edges: NDArray[np.int_]) -> float:
