@@ -553,3 +553,76 @@ def test_review_regressions_names_huge_toml_integers_and_long_digit_names(
         capsys, "simulate", "--scenario", "random-rigid-\u0665", "--controller", "gradient"
     )
     assert rc == 2 and "unknown scenario" in err, err
+
+
+# ---------------------------------------------------------------------- simulate --animate
+def test_simulate_animate_writes_a_gif_of_the_run(tmp_path, capsys):
+    from PIL import Image
+
+    path = tmp_path / "new" / "run.gif"
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--steps", "4", "--animate", str(path))  # fmt: skip
+    assert rc == 0 and err == "", err
+    lines = [line for line in out.splitlines() if line.startswith("animation")]
+    assert lines == [f"animation    {path} (5 frames)"]
+    with Image.open(path) as im:
+        assert im.format == "GIF" and im.n_frames == 5
+
+
+def test_simulate_animate_with_out_writes_both(tmp_path, capsys):
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--steps", "2", "--out", str(tmp_path / "run"),
+                        "--animate", str(tmp_path / "run" / "a.html"))  # fmt: skip
+    assert rc == 0, err
+    assert (tmp_path / "run" / "trajectory.npz").exists()
+    assert (tmp_path / "run" / "a.html").read_text().count("data:image/png;base64,") == 3
+
+
+@pytest.mark.parametrize(
+    ("name", "words"),
+    [("a.avi", ["a.avi", "unknown suffix '.avi'", ".gif, .html, .mp4"]), ("a", ["no suffix"])],
+)
+def test_simulate_animate_bad_suffix_is_one_error_line_before_the_run(
+    tmp_path, capsys, monkeypatch, name, words
+):
+    import trajopt.simulate
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("simulated before the animation file was checked")
+
+    monkeypatch.setattr(trajopt.simulate, "simulate", must_not_run)
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--animate", str(tmp_path / name))  # fmt: skip
+    assert rc == 2 and out == ""
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: animation file "), err
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_simulate_animate_mp4_without_ffmpeg_is_one_error_line(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--animate", str(tmp_path / "a.mp4"))  # fmt: skip
+    assert rc == 2 and out == ""
+    assert err.startswith("error: animation file ") and len(err.splitlines()) == 1
+    assert "pip install 'trajopt[video]'" in err
+
+
+def test_simulate_animate_subprocess_bad_suffix(tmp_path):
+    r = run_cli("simulate", "--scenario", "paper", "--controller", "gradient",
+                "--animate", str(tmp_path / "x.webm"))  # fmt: skip
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith("error: animation file") and "'.webm'" in r.stderr
+    assert len(r.stderr.splitlines()) == 1
+
+
+def test_simulate_help_names_animate_and_its_formats(capsys):
+    rc, out, _ = call(capsys, "simulate", "--help")
+    assert rc == 0
+    for word in ["--animate", "FILE", ".gif", ".html", ".mp4", "trajopt[video]"]:
+        assert word in out, word

@@ -154,10 +154,20 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate",
         help="run one controller on one scenario",
         description="Run one controller in closed loop on one scenario, print a one-screen "
-        "summary and, with --out, save trajectory.npz, summary.json and the figures.",
+        "summary and, with --out, save trajectory.npz, summary.json and the figures; with "
+        "--animate, write an animation of the run.",
     )
     _add_scenario_args(p)
     p.add_argument("--controller", required=True, metavar="NAME", help=f"one of {names}")
+    p.add_argument(
+        "--animate",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write an animation of the run (formation in 3-D beside the bearing error): "
+        ".gif, .html (self-contained player) or .mp4 (needs ffmpeg: pip install "
+        "'trajopt[video]')",
+    )
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser(
@@ -351,6 +361,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     controller = _make_controller(args.controller, args.horizon)
     if args.out is not None:
         _make_out_dir(args.out)
+    if args.animate is not None:
+        from trajopt.plots.animation import animation_path
+
+        animation_path(args.animate)  # suffix, ffmpeg for .mp4, folder: before the run
     scenario = _load_scenario(args)
     steps = scenario.steps if args.steps is None else args.steps
     traj = simulate(
@@ -365,6 +379,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=1))
         figures = _save_figures([traj], scenario, args.out)
         print(f"saved        {args.out}/trajectory.npz, summary.json, {len(figures)} figures")
+    if args.animate is not None:
+        from trajopt.plots.animation import animate, frame_steps
+
+        path = animate(traj, scenario, path=args.animate)
+        print(f"animation    {path} ({len(frame_steps(traj))} frames)")
     return 0
 
 
