@@ -9,6 +9,7 @@ error; the files read back with Pillow (GIF), as text (HTML) and with imageio-ff
 from __future__ import annotations
 
 import dataclasses
+import io
 import shutil
 import sys
 
@@ -213,9 +214,27 @@ def test_each_drawn_frame_shows_its_step_on_fixed_axes(rigid, run):
     assert anim.ax_error.get_yscale() == "log"
 
 
+def test_a_frame_drawn_by_hand_survives_rendering(run):
+    """Rendering the figure (savefig, canvas.draw) shows the frame drawn last, not frame 0."""
+    anim = plots.animate(run, None, max_frames=4, **SMALL)
+    anim.draw(2)
+    anim.fig.canvas.draw()
+    anim.fig.savefig(io.BytesIO(), format="png")
+    assert anim.heading.get_text().startswith(f"step {anim.scene.steps[2]} of")
+
+
+def test_each_frame_is_rendered_once_when_written(run, tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    renders = []
+    draw = Figure.draw
+    monkeypatch.setattr(Figure, "draw", lambda self, r: renders.append(1) or draw(self, r))
+    plots.animate(run, None, path=tmp_path / "a.gif", max_frames=4, **SMALL)
+    assert len(renders) == 4
+
+
 def test_frame_out_of_range_is_refused(run):
     anim = plots.animate(run, None, max_frames=3, **SMALL)
-    anim.draw(2)
     with pytest.raises(InputError, match="frame 3"):
         anim.draw(3)
 

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.animation import FuncAnimation
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
@@ -314,6 +315,19 @@ def _edge_segments(p: Array, edges: NDArray[np.int_]) -> Array:
 
 
 # ------------------------------------------------------------------------------------- drawing
+class _FrameCanvas(FigureCanvasAgg):
+    """An Agg canvas that renders when a frame is written, not on ``draw_idle``.
+
+    The writers render every frame through ``savefig``; matplotlib's animation also asks for an
+    idle redraw after each frame, a second full render with no screen to show it. Keeping one
+    canvas (not a new one per ``savefig``) also keeps its renderer, whose text layouts and
+    mathtext are cached from frame to frame.
+    """
+
+    def draw_idle(self, *args, **kwargs) -> None:
+        pass
+
+
 class FormationAnimation(FuncAnimation):
     """A :class:`~matplotlib.animation.FuncAnimation` of an :class:`AnimationScene`.
 
@@ -335,6 +349,7 @@ class FormationAnimation(FuncAnimation):
         self.scene = scene
         self.title = title
         fig = Figure(figsize=figsize, dpi=dpi)
+        _FrameCanvas(fig)
         self.fig = fig
         gs = fig.add_gridspec(
             1, 2, width_ratios=(1.4, 1.0), left=0.0, right=0.97, bottom=0.12, top=0.88, wspace=0.18
@@ -409,10 +424,15 @@ class FormationAnimation(FuncAnimation):
             fig,
             self.draw,
             frames=range(scene.n_frames),
+            init_func=list,  # nothing to reset: a render never replaces the frame drawn last
             interval=1000.0 / fps,
             repeat=True,
             cache_frame_data=False,
         )
+        # matplotlib warns when an animation is deleted unrendered, for GUI animations lost to
+        # garbage collection; this one is drawn on demand (a writer, to_jshtml, or draw())
+        self._draw_was_started = True
+        self.draw(0)
 
     def draw(self, frame: int) -> list:
         """Draw frame ``frame`` (0-based) and return the artists it changed."""
@@ -443,7 +463,6 @@ class FormationAnimation(FuncAnimation):
         k, K = int(s.steps[frame]), int(s.steps[-1])
         head = f"{self.title}: " if self.title else ""
         self.heading.set_text(f"{head}step {k} of {K} (t = {t:.3g} s), phi = {err:.2e}")
-        self._draw_was_started = True  # drawn by hand counts as rendered (no warning on delete)
         return changed + [self._cursor, self._marker, self.heading]
 
 
