@@ -415,7 +415,7 @@ class FormationAnimation(FuncAnimation):
         ax2.set_xlabel("time t = k eps (s)", fontsize=8)
         ax2.set_ylabel("bearing error phi (eq. 7)", fontsize=8)
         ax2.tick_params(labelsize=7)
-        ax2.grid(True, which="both", alpha=0.3)
+        ax2.grid(True, which="major", alpha=0.3)
         ax2.set_title(f"{scene.label} on {scene.scenario}", fontsize=9)
         self._cursor = ax2.axvline(scene.time[0], color=FINAL_COLOR, lw=0.8, alpha=0.6)
         (self._marker,) = ax2.plot([], [], "o", color=FINAL_COLOR, ms=6)
