@@ -196,7 +196,6 @@ def test_each_drawn_frame_shows_its_step_on_fixed_axes(rigid, run):
     drawn = []
     for f in range(scene.n_frames):
         anim.draw(f)
-        anim.fig.canvas.draw()
         x, y, z = anim._agents.get_data_3d()
         np.testing.assert_allclose(np.c_[x, y, z], scene.positions[f])
         x, y, z = anim._ghost_agents.get_data_3d()
@@ -306,7 +305,14 @@ def test_a_failed_write_leaves_no_file(run, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("fps", [0, -1, float("nan"), True, "12"])
+@pytest.mark.parametrize("fps", [0, -1, float("nan"), float("inf"), True, "12"])
 def test_bad_fps_is_refused(run, fps):
     with pytest.raises(InputError, match="fps"):
         plots.animate(run, None, fps=fps)
+
+
+def test_a_written_animation_keeps_its_frame_rate(run, tmp_path):
+    anim = plots.animate(run, None, max_frames=3, fps=4, **SMALL)
+    path = plots.save_animation(anim, tmp_path / "a.gif")
+    with Image.open(path) as im:
+        assert im.info["duration"] == 250 and im.n_frames == 3

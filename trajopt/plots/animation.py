@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import html
+import math
 import os
 import re
 import shutil
@@ -108,8 +109,9 @@ def frame_steps(
     True
     """
     max_frames = _check_int("max_frames", max_frames, 2)
-    if not 0 < float(time_share) <= 1:
-        raise InputError(f"time_share must be in (0, 1], got {time_share!r}")
+    number = not isinstance(time_share, bool) and isinstance(time_share, int | float | np.number)
+    if not (number and 0 < time_share <= 1):
+        raise InputError(f"time_share must be a number in (0, 1], got {time_share!r}")
     K = int(traj.n_steps)
     if K + 1 <= max_frames:
         return np.arange(K + 1)
@@ -331,8 +333,10 @@ class _FrameCanvas(FigureCanvasAgg):
 class FormationAnimation(FuncAnimation):
     """A :class:`~matplotlib.animation.FuncAnimation` of an :class:`AnimationScene`.
 
-    ``scene`` holds what every frame shows, ``fig`` the figure drawn on; :meth:`draw` draws one
-    frame (the writers call it for each frame in turn).
+    ``scene`` holds what every frame shows, ``fig`` the figure drawn on (``ax3d`` and
+    ``ax_error`` its two panels, ``heading`` the title that gives the step and the error),
+    ``fps`` the frame rate; :meth:`draw` draws one frame (the writers call it for each frame in
+    turn, and the figure shows the frame drawn last).
     """
 
     def __init__(
@@ -348,6 +352,7 @@ class FormationAnimation(FuncAnimation):
 
         self.scene = scene
         self.title = title
+        self.fps = _check_fps(fps)
         fig = Figure(figsize=figsize, dpi=dpi)
         _FrameCanvas(fig)
         self.fig = fig
@@ -473,6 +478,13 @@ def _check_int(what: str, value: object, low: int) -> int:
     return int(value)
 
 
+def _check_fps(fps: object) -> float:
+    ok = not isinstance(fps, bool) and isinstance(fps, int | float | np.number)
+    if not (ok and math.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be a positive finite number, got {fps!r}")
+    return float(fps)
+
+
 def ffmpeg_executable() -> str | None:
     """The ffmpeg used for ``.mp4``: imageio-ffmpeg's bundled binary, else one on the PATH."""
     try:
@@ -488,7 +500,16 @@ def ffmpeg_executable() -> str | None:
 def animation_path(path: str | Path) -> Path:
     """Check an animation file name before any work: a known suffix (:data:`SUFFIXES`), ffmpeg
     for ``.mp4``; then create its folder. Raises :class:`~trajopt.errors.InputError` naming the
-    suffix or the folder at fault."""
+    suffix or the folder at fault.
+
+    Examples
+    --------
+    >>> try:
+    ...     animation_path("run.avi")
+    ... except InputError as exc:
+    ...     print(exc)
+    animation file run.avi: unknown suffix '.avi' (choose .gif, .html, .mp4)
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
@@ -534,9 +555,11 @@ def _html_page(player: str, title: str) -> str:
     )
 
 
-def save_animation(anim: FormationAnimation, path: str | Path, fps: float = FPS) -> Path:
-    """Write ``anim`` to ``path`` by its suffix, atomically (a temp file renamed at the end)."""
+def save_animation(anim: FormationAnimation, path: str | Path, fps: float | None = None) -> Path:
+    """Write ``anim`` to ``path`` by its suffix (:data:`SUFFIXES`), at ``fps`` frames per second
+    (default the animation's own), atomically: a temp file beside it, renamed when complete."""
     path = animation_path(path)
+    fps = anim.fps if fps is None else _check_fps(fps)
     suffix = path.suffix.lower()
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
     os.close(fd)
@@ -549,8 +572,8 @@ def save_animation(anim: FormationAnimation, path: str | Path, fps: float = FPS)
         elif suffix == ".html":
             import matplotlib
 
-            frames_mb = anim.scene.n_frames * np.prod(anim.fig.get_size_inches()) * anim.fig.dpi**2
-            limit = max(20.0, 4 * frames_mb / 2**20)  # PNG frames: well under 4 bytes a pixel
+            pixels = anim.scene.n_frames * np.prod(anim.fig.get_size_inches()) * anim.fig.dpi**2
+            limit = max(20.0, 4 * pixels / 2**20)  # MB; a PNG frame takes well under 4 B a pixel
             with matplotlib.rc_context({"animation.embed_limit": limit}):
                 player = anim.to_jshtml(fps=fps, default_mode="loop")
             tmp.write_text(_html_page(player, path.stem), encoding="utf-8")
@@ -615,17 +638,16 @@ def animate(
     >>> anim.heading.get_text()
     'step 5 of 5 (t = 0.5 s), phi = 9.21e+00'
     """
+    fps = _check_fps(fps)
     if path is not None:
         path = animation_path(path)  # a bad name fails before any drawing
-    if isinstance(fps, bool) or not isinstance(fps, int | float | np.number) or not fps > 0:
-        raise InputError(f"fps must be a positive number, got {fps!r}")
     scene = animation_scene(traj, scenario, max_frames=max_frames, ghost=ghost)
     anim = FormationAnimation(
         scene, fps=fps, figsize=figsize, dpi=dpi, desired_arrows=desired_arrows, title=title
     )
     if path is None:
         return anim
-    return save_animation(anim, path, fps=fps)
+    return save_animation(anim, path)
 
 
 __all__ = [
