@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import json
 import math
 import os
 import tempfile
@@ -48,8 +47,8 @@ from trajopt.controllers.gradient import BearingGradient
 from trajopt.controllers.ipopt import IpoptMPC, build_problem
 from trajopt.controllers.lqr import LQRBaseline
 from trajopt.errors import InputError
+from trajopt.runs.record import trajectory_metrics
 from trajopt.simulate import State, Trajectory, simulate
-from trajopt.sweep import summarize
 
 I3 = np.eye(3)
 
@@ -787,8 +786,8 @@ def test_convex_faults_are_recorded_with_the_solvers_word_and_fall_back(monkeypa
     np.testing.assert_array_equal(tr.omega[6], w4[2])
     assert np.abs(tr.v[4] - v1[2]).max() > 1e-3  # step 4 really re-solved
     # counted in the reports (sweep result columns) and kept by save/load
-    row = summarize(tr, tiny)
-    counts = json.loads(row["status_counts"])
+    row = trajectory_metrics(tr, tiny)
+    counts = row["status_counts"]
     assert row["failures"] == tr.failures
     assert (counts["solver_error"], counts["user_limit"], counts["infeasible"]) == (2, 2, 1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -1023,7 +1022,7 @@ def test_ipopt_faults_are_recorded_and_fall_back_to_the_shifted_plan(monkeypatch
     np.testing.assert_array_equal(tr.omega[2], w1[1])
     np.testing.assert_array_equal(tr.v[3], v1[2])
     np.testing.assert_array_equal(tr.v[5], f.plans[4][0][1])
-    assert json.loads(summarize(tr, tiny)["status_counts"])["Maximum_Iterations_Exceeded"] == 2
+    assert trajectory_metrics(tr, tiny)["status_counts"]["Maximum_Iterations_Exceeded"] == 2
 
 
 def test_ipopt_real_failures_from_an_impossible_tolerance(tiny):

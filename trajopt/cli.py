@@ -347,9 +347,11 @@ def _fmt(x: Any, spec: str = ".3e") -> str:
 
 
 def _summary(traj, scenario, horizon: int | None = None) -> dict[str, Any]:
-    from trajopt.sweep import summarize
+    """The run's summary (the fields of a sweep's RunRecord), with its failed steps."""
+    from trajopt.runs.record import trajectory_metrics
 
-    s = summarize(traj, scenario)
+    s = trajectory_metrics(traj, scenario)
+    s.pop("error_series")
     failed = [{"step": k, "status": str(st)} for k, st in enumerate(traj.status) if st != "optimal"]
     return {
         "scenario": scenario.name,
@@ -358,7 +360,6 @@ def _summary(traj, scenario, horizon: int | None = None) -> dict[str, Any]:
         "horizon": horizon,
         "rigidity": scenario.rigidity().summary(),
         **s,
-        "status_counts": json.loads(s["status_counts"]),
         "failed_steps": failed,
     }
 
@@ -366,7 +367,7 @@ def _summary(traj, scenario, horizon: int | None = None) -> dict[str, Any]:
 def _print_summary(d: dict[str, Any], requested: int) -> None:
     ms = 1e3
     seed = "" if d["seed"] is None else f" (seed {d['seed']})"
-    to6 = d["steps_to_1e-6"]
+    to6 = d["steps_to_1e_6"]
     lines = [
         f"scenario     {d['scenario']}{seed}: n = {d['n']} agents, m = {d['m']} edges",
         f"rigidity     {d['rigidity']}",
@@ -377,10 +378,11 @@ def _print_summary(d: dict[str, Any], requested: int) -> None:
         f"below 1e-6 {'never' if to6 is None else f'at step {to6}'}",
         f"cost         energy {_fmt(d['energy'])}, total {_fmt(d['total_cost'])} (eq. (17))",
     ]
-    if d["median_solve_s"] is not None:
+    if d["median_step_s"] is not None:
         lines.append(
-            f"solve time   median {d['median_solve_s'] * ms:.3g} ms, "
-            f"max {d['max_solve_s'] * ms:.3g} ms per step"
+            f"step time    median {d['median_step_s'] * ms:.3g} ms, "
+            f"max {d['max_step_s'] * ms:.3g} ms per step (step 0, with set-up: "
+            f"{d['first_step_s'] * ms:.3g} ms)"
         )
     counts = ", ".join(f"{k} {v}" for k, v in d["status_counts"].items()) or "-"
     lines.append(f"failures     {d['failures']} of {d['steps_run']} steps (statuses: {counts})")

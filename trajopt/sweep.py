@@ -43,7 +43,6 @@ import hashlib
 import json
 import math
 import re
-import statistics
 import tomllib
 import warnings
 from collections import Counter
@@ -52,12 +51,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from trajopt import scenario as scenario_mod
 from trajopt.controllers import CONTROLLERS
 from trajopt.errors import InputError
-from trajopt.jsonio import atomic_write_text, jsonable
+from trajopt.jsonio import atomic_write_text
 from trajopt.provenance import code_fingerprint
 from trajopt.runs import (
     HORIZON_CONTROLLERS,
@@ -95,7 +92,6 @@ __all__ = [
     "load_config",
     "run_spec",
     "run_sweep",
-    "summarize",
     "write_results_csv",
 ]
 
@@ -357,47 +353,6 @@ def load_config(path: str | Path) -> SweepConfig:
 def run_spec(spec: RunSpec) -> RunRecord:
     """Run one spec in-process and return its record (``status`` ``"ok"`` or ``"error: ..."``)."""
     return compute(spec)[0]
-
-
-def summarize(traj, scenario) -> dict[str, Any]:
-    """Flat summary of one trajectory (the keys of ``trajopt simulate``'s ``summary.json``).
-
-    ``energy`` and ``total_cost`` are the energy part and the whole closed-loop cost of eq. (17);
-    ``steps_to_1e-6`` is the first step with bearing error below 1e-6 (``None`` if never); the
-    solve times are over every step; ``status_counts`` is compact JSON text (a CSV cell); every
-    ``info`` key whose values are numbers is averaged over the steps that report it, as
-    ``mean_KEY``. Runs of a sweep or study are :class:`~trajopt.runs.RunRecord` objects instead.
-    """
-    rep = scenario.rigidity()
-    times = [float(t) for t in traj.solve_time]
-    counts = Counter(str(s) for s in traj.status)
-    out: dict[str, Any] = {
-        "n": scenario.n,
-        "m": scenario.m,
-        "rigid": bool(rep.rigid),
-        "rigidity_deficit": int(rep.deficit),
-        "steps_run": traj.n_steps,
-        "stop_reason": traj.stop_reason,
-        "initial_error": float(traj.bearing_error[0]),
-        "final_error": traj.final_error,
-        "steps_to_1e-6": traj.steps_to(1e-6),
-        "energy": traj.cost_energy,
-        "total_cost": traj.total_cost,
-        "median_solve_s": statistics.median(times) if times else None,
-        "max_solve_s": max(times) if times else None,
-        "failures": traj.failures,
-        "status_counts": json.dumps(dict(sorted(counts.items()))),
-    }
-    sums: dict[str, list[float]] = {}
-    for info in traj.info:
-        for key, val in info.items():
-            if isinstance(val, bool) or not isinstance(val, int | float | np.integer | np.floating):
-                continue
-            if math.isfinite(float(val)):
-                sums.setdefault(str(key), []).append(float(val))
-    for key in sorted(sums):
-        out[f"mean_{key}"] = float(np.mean(sums[key]))
-    return {k: jsonable(v) for k, v in out.items()}
 
 
 def write_results_csv(path: str | Path, records: Sequence[RunRecord]) -> Path:
