@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pypdf import PdfReader
 
 from trajopt.cli import main
 from trajopt.controllers import BearingGradient
@@ -397,36 +396,6 @@ def test_bench_help_and_bad_json_path(tmp_path, capsys):
         assert rc == 2 and out == ""
         lines = err.splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: --json") and word in lines[0]
-
-
-def test_performance_page_uses_bench_json_only_from_this_code(tmp_path, monkeypatch):
-    """Regression: the page reused any <out>/bench.json, whatever code or solver versions had
-    measured it."""
-    from trajopt import bench, report
-
-    monkeypatch.setattr(
-        bench.BenchConfig, "make", classmethod(lambda cls, lv: _tiny_bench_config(lv))
-    )
-    res = bench.run("quick")
-    bench.write_json(res, tmp_path / "bench.json")
-    cfg = report.ReportConfig.make(True, progress=False)
-
-    def page_text(out):
-        doc = report.Document("T", out)
-        doc.start_section("Performance")
-        summary = bench.section_performance(doc, cfg, out)
-        doc.save(out / "p.pdf", lambda fig: None, {"Title": "T"})
-        text = " ".join(p.extract_text() for p in PdfReader(out / "p.pdf").pages)
-        return summary, " ".join(text.split())
-
-    summary, text = page_text(tmp_path)
-    assert summary["source"].startswith("Numbers from bench.json") and "with this code" in text
-    stale = json.loads((tmp_path / "bench.json").read_text())
-    stale["code"] = "0123456789abcdef"
-    (tmp_path / "bench.json").write_text(json.dumps(stale))
-    summary, text = page_text(tmp_path)
-    assert "was measured with other trajopt code" in summary["source"]
-    assert "Numbers measured while this report was built" in summary["source"]
 
 
 @pytest.mark.parametrize("fault", [ValueError, RuntimeError, IndexError])

@@ -232,14 +232,15 @@ def check_tables(res, expected: dict[str, tuple[str, ...]]):
 
 
 def render(res, tmp_path, name):
-    doc = report.Document("T", tmp_path)
-    doc.start_section(name)
-    report.render_study(doc, res)
-    path = doc.save(tmp_path / f"{name}.pdf", lambda fig: None, {"Title": "T"})
+    """Typeset the study's section alone; returns its content and the PDF's text."""
     from pypdf import PdfReader
 
-    text = "\n".join(p.extract_text() or "" for p in PdfReader(str(path)).pages)
-    return doc, text
+    content = report.study_content(res)
+    section = report.Section(name, lambda cfg, out: content)
+    docs = [report.Document(f"{name}.pdf", "T", [section])]
+    report.build(tmp_path, True, config=tiny_cfg(), documents=docs)
+    text = " ".join(p.extract_text() or "" for p in PdfReader(tmp_path / f"{name}.pdf").pages)
+    return content, " ".join(text.split())
 
 
 def test_horizon_study_structure_and_resume(tmp_path):
@@ -292,7 +293,7 @@ def test_horizon_study_structure_and_resume(tmp_path):
     assert json.loads(path.read_text())["spec"]["code"] == studies.code_fingerprint()
 
     doc, text = render(res, tmp_path, "horizon")
-    assert doc.n_figures == 1 and doc.n_tables == 2  # settings, summary (runs: CSV only)
+    assert len(doc.figures) == 1 and len(doc.tables) == 2  # settings, summary (runs: CSV only)
     assert "Horizon study, per controller and H" in text and "Figure 1: Horizon study" in text
     assert (tmp_path / "horizon_runs.csv").is_file()
 
@@ -344,7 +345,7 @@ def test_monte_carlo_structure_and_resume(tmp_path):
     assert again.summary["computed"] == 0 and again.summary["skipped"] == 8
 
     doc, text = render(res, tmp_path, "mc")
-    assert doc.n_figures == 3
+    assert len(doc.figures) == 3
     assert "Monte Carlo, per method" in text and "Figure 3:" in text
     assert (tmp_path / "monte_carlo_runs.csv").is_file()
 

@@ -1,6 +1,6 @@
-"""Benchmarks (issue 6): the ConvexMPC step, the batched attitude relaxation, and scaling.
+"""Benchmarks: the ConvexMPC step, the batched attitude relaxation, and scaling.
 
-``trajopt bench [--quick] [--json FILE]`` runs :func:`run` and prints :func:`format_table`. Three
+``trajopt bench [--quick] [--json FILE]`` runs :func:`run` and prints :func:`format_table`. The
 parts, all in one process, BLAS pinned to one thread (the command re-runs itself with
 ``OPENBLAS_NUM_THREADS=1`` when the environment does not set it):
 
@@ -28,12 +28,13 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   never silently dropped.
 
 Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
-before and after) is stored with every result.
+before and after) is stored with every result. The performance section of ``comparison.pdf``
+(:mod:`trajopt.report.sections.performance`) presents a result; recorded runs are in
+``benchmarks/results/`` and ``docs/performance.md`` is generated from them.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -53,7 +54,7 @@ from trajopt.scenario import sparse_rigid
 
 Array = NDArray[np.float64]
 
-#: Targets of issue 6 (measured here, never asserted in a test).
+#: Performance targets the benchmark reports against (measured, never asserted in a test).
 TARGETS = {
     "fast_median_s": 5e-3,
     "speedup_vs_cvxpy": 20.0,
@@ -154,8 +155,8 @@ def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
     number of entries of column ``j`` of ``L`` below the diagonal: the multiplications and
     divisions of the factorisation (George and Liu, "Computer Solution of Large Sparse Positive
     Definite Systems", 1981; ``n^3/6 + O(n^2)`` for a dense matrix). The count holds for this
-    ordering only: AMD is a heuristic, and relabelling the same matrix changes its result by
-    up to about 15% on the MPC's KKT systems. ``refactor_s`` is the best of ``repeats``
+    ordering only: AMD is a heuristic, and relabelling the same matrix changes its result
+    (docs/performance.md). ``refactor_s`` is the best of ``repeats``
     numerical refactorisations on the fixed pattern (what an interior-point iteration pays);
     ``repeats=0`` skips the timing (``refactor_s`` None).
     """
@@ -188,8 +189,8 @@ def factor_statistics(K: Any, repeats: int = 5) -> dict[str, Any]:
 def peak_rate(n: int = 1000, repeats: int = 3, seed: int = 0) -> float:
     """Multiply-adds per second of a dense ``n x n`` matrix product (BLAS ``dgemm`` through
     numpy) on this machine: ``n^3`` over the best time of ``repeats``. With BLAS on one thread,
-    one core's practical peak; sparse factorisations run below it on fronts of a few hundred
-    columns (measured here: LAPACK's dense Cholesky reaches a quarter to a half of it)."""
+    one core's practical peak; sparse factorisations on fronts of a few hundred columns run
+    below it."""
     rng = np.random.default_rng(seed)
     M = rng.standard_normal((n, n))
     N = rng.standard_normal((n, n))
@@ -395,8 +396,8 @@ def case_work(n: int, horizon: int, seed: int = 0, iterations: float = 20.0) -> 
     """The KKT factorisation work of a scaling case without solving it (``benchmarks/kkt_work.py``):
     :func:`factor_statistics` (untimed) of the fast ConvexMPC program of ``sparse_rigid(n,
     seed)`` at ``horizon``, and ``iterations + 1`` factorisations priced at one core's ``dgemm``
-    rate (:func:`peak_rate`; ``iterations`` 20 by default, the median of the measured cases is
-    18-21). For the cases too large to run: N = 1000, H = 10 takes about 3 minutes and 6 GB."""
+    rate (:func:`peak_rate`; ``iterations`` 20 by default, about the median of the cases that
+    are run). For the cases too large to run (docs/performance.md gives its cost)."""
     from trajopt.controllers.convex import ConvexMPC
 
     sc, _ = sparse_rigid(n, seed)
@@ -450,7 +451,7 @@ def fit_exponents_nh(rows: list[dict], key: str = "median_s") -> dict[str, float
     }
 
 
-def _nh_exponents_text(fit: dict[str, float] | None) -> str:
+def nh_exponents_text(fit: dict[str, float] | None) -> str:
     if fit is None:
         return ""
     return (
@@ -619,7 +620,12 @@ def run(
     return out
 
 
-def _s(x: float | None, unit: str = "s") -> str:
+def format_seconds(x: float | None, unit: str = "s") -> str:
+    """A duration as ``85 ms`` / ``1.58 s`` (``unit=""``: a plain 3-digit number); ``-`` for None.
+
+    >>> format_seconds(0.085), format_seconds(12.3), format_seconds(1.49, ""), format_seconds(None)
+    ('85 ms', '12.3 s', '1.49', '-')
+    """
     if x is None:
         return "-"
     if unit == "s":
@@ -627,7 +633,7 @@ def _s(x: float | None, unit: str = "s") -> str:
     return f"{x:.3g}"
 
 
-def _not_optimal(m: dict[str, Any]) -> str:
+def not_optimal_text(m: dict[str, Any]) -> str:
     """Counts of timed steps whose solve did not end "optimal", per method."""
     keys = (("fast", "fast_not_optimal"), ("cvxpy", "cvxpy_not_optimal"))
     keys += (("ipopt", "ipopt_not_optimal"),)
@@ -644,8 +650,9 @@ def _kkt_lines(k: dict[str, Any] | None, fast_s: float | None) -> list[str]:
         f"{k['multiply_adds']:.3g} multiply-adds per factorisation, {its:g} factorisations "
         "per step (median iterations + 1)",
         f"    at qdldl's measured rate ({k['refactor_multiply_adds_per_s']:.3g}/s): "
-        f"{_s(k['step_factor_qdldl_s'])} of the {_s(fast_s)} step; at one core's dgemm peak "
-        f"({k['peak_multiply_adds_per_s']:.3g}/s, optimistic): {_s(k['step_factor_at_peak_s'])}",
+        f"{format_seconds(k['step_factor_qdldl_s'])} of the {format_seconds(fast_s)} step; "
+        f"at one core's dgemm peak ({k['peak_multiply_adds_per_s']:.3g}/s, optimistic): "
+        f"{format_seconds(k['step_factor_at_peak_s'])}",
     ]
 
 
@@ -665,17 +672,17 @@ def format_table(res: dict[str, Any]) -> str:
         lines += [
             f"MPC step, {m['agents']} agents, H = {m['horizon']}, {m['states']} recorded states "
             "(median wall time of ConvexMPC.step / IpoptMPC.step)",
-            f"  fast (Clarabel, fixed pattern)  {_s(m['fast_median_s']):>10}   "
-            f"target <= {_s(TARGETS['fast_median_s'])}",
-            f"  cvxpy reference (DPP)           {_s(m['cvxpy_median_s']):>10}   "
-            f"speed-up {_s(m['speedup_vs_cvxpy'], '')}x "
+            f"  fast (Clarabel, fixed pattern)  {format_seconds(m['fast_median_s']):>10}   "
+            f"target <= {format_seconds(TARGETS['fast_median_s'])}",
+            f"  cvxpy reference (DPP)           {format_seconds(m['cvxpy_median_s']):>10}   "
+            f"speed-up {format_seconds(m['speedup_vs_cvxpy'], '')}x "
             f"(target >= {TARGETS['speedup_vs_cvxpy']:g}x)",
-            f"  IpoptMPC                        {_s(m['ipopt_median_s']):>10}   "
-            f"speed-up {_s(m['speedup_vs_ipopt'], '')}x "
+            f"  IpoptMPC                        {format_seconds(m['ipopt_median_s']):>10}   "
+            f"speed-up {format_seconds(m['speedup_vs_ipopt'], '')}x "
             f"(target >= {TARGETS['speedup_vs_ipopt']:g}x)",
-            f"  objective rel. diff fast/cvxpy  max {_s(m['objective_rel_diff'], '')}, "
-            f"first inputs max diff {_s(m['first_input_diff_max'], '')}",
-            f"  steps not 'optimal' (timed all the same): {_not_optimal(m)}",
+            f"  objective rel. diff fast/cvxpy  max {format_seconds(m['objective_rel_diff'], '')}, "
+            f"first inputs max diff {format_seconds(m['first_input_diff_max'], '')}",
+            f"  steps not 'optimal' (timed all the same): {not_optimal_text(m)}",
         ]
         lines += _kkt_lines(m.get("kkt"), m["fast_median_s"])
         lines.append("")
@@ -695,33 +702,33 @@ def format_table(res: dict[str, Any]) -> str:
         note = r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"])))
         lines.append(
             f"  {r['agents']:>5} {r['horizon']:>3} {r['agents'] * r['horizon']:>6} "
-            f"{_s(r['median_s']):>12} {_s(r.get('peak_memory_mb'), ''):>8} "
-            f"{_s(r.get('factor_multiply_adds'), ''):>11}  {note}"
+            f"{format_seconds(r['median_s']):>12} {format_seconds(r.get('peak_memory_mb'), ''):>8} "
+            f"{format_seconds(r.get('factor_multiply_adds'), ''):>11}  {note}"
         )
     fit = res["scaling_fit"]
     lines.append(
         "  fitted exponent of time vs N*H: "
         + ("-" if fit is None else f"{fit['exponent']:.2f} over {fit['points']} cases")
         + f" (target <= {TARGETS['scaling_exponent']})"
-        + _nh_exponents_text(res.get("scaling_fit_nh"))
+        + nh_exponents_text(res.get("scaling_fit_nh"))
     )
     work = res.get("scaling_work_fit")
     if work is not None:
         lines.append(
             "  fitted exponent of the KKT factorisation's work (multiply-adds, AMD) vs N*H: "
             f"{work['exponent']:.2f} over {work['points']} cases"
-            + _nh_exponents_text(res.get("scaling_work_fit_nh"))
+            + nh_exponents_text(res.get("scaling_work_fit_nh"))
         )
     big = res.get("n1000_h10_s")
     pred = res.get("n1000_h10_predicted_s")
     lines.append(
         "  1000 agents, H = 10: "
         + (
-            _s(big)
+            format_seconds(big)
             if big is not None
-            else ("not run" + (f", predicted {_s(pred)}" if pred else ""))
+            else ("not run" + (f", predicted {format_seconds(pred)}" if pred else ""))
         )
-        + f" per step (target <= {_s(TARGETS['n1000_h10_s'])})"
+        + f" per step (target <= {format_seconds(TARGETS['n1000_h10_s'])})"
     )
     lines.append(f"\n(total {res['seconds']:.0f} s)")
     return "\n".join(lines)
@@ -740,273 +747,6 @@ def _code() -> str:
     return code_fingerprint()
 
 
-# ------------------------------------------------------------------------------ report section
-def section_performance(pdf: Any, cfg: Any, out_dir: Path) -> dict:
-    """The performance page of ``comparison.pdf`` (registered in ``trajopt.report``).
-
-    Uses ``out_dir/bench.json`` when it exists (``trajopt bench --json reports/bench.json``,
-    ``make bench``) and says so; otherwise runs a reduced benchmark here: level ``"report"`` for
-    a quick report, ``"quick"`` for a full one (MPC step comparison only when ``mpc`` is among
-    the report's controllers, IPOPT only when ``ipopt`` is).
-    """
-    from trajopt.report import Table
-
-    path = Path(out_dir) / "bench.json"
-    stale = ""
-    res = None
-    if path.exists():
-        try:
-            res = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            stale = f"{path.name} was not readable ({type(exc).__name__}) and is not used. "
-        else:
-            if res.get("code") != _code():
-                # measured with other library code or solver versions: not this code's speed
-                stale = (
-                    f"{path.name} (written {res.get('date', '?')}) was measured with other "
-                    "trajopt code or solver versions and is not used. "
-                )
-                res = None
-    if res is not None:
-        source = (
-            f"Numbers from {path.name}, written by 'trajopt bench' (level {res['level']}) on "
-            f"{res['date']} with this code (fingerprint {res['code']})."
-        )
-    else:
-        level = "report" if cfg.quick else "quick"
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            res = run(level, mpc="mpc" in cfg.controllers, ipopt="ipopt" in cfg.controllers)
-        source = stale + (
-            f"Numbers measured while this report was built (benchmark level '{level}'; "
-            "'trajopt bench' runs the full one and writes bench.json, which this page then uses)."
-        )
-    mach = res["machine_before"]
-    load = mach.get("loadavg") or []
-    pdf.paragraph(
-        [
-            source + f" Machine: {mach['platform']}, {mach['cpus']} CPUs, BLAS threads "
-            f"{mach.get('OPENBLAS_NUM_THREADS') or 'default'}, load average "
-            f"{', '.join(f'{x:.2f}' for x in load) or '-'} (1, 5, 15 min) before the run: timings "
-            "on a shared machine are upper bounds of what an idle one gives.",
-            "The fast backend (ConvexMPC(backend='fast'), trajopt.controllers.fast) solves the "
-            "same program as the cvxpy reference, assembled once in Clarabel's standard form with "
-            "a fixed sparsity pattern; each step only refills the numbers and calls Clarabel's "
-            "in-place data update. Both backends use the same Clarabel settings, retries and "
-            "fallback. An MPC step is a full interior-point solve: about 15-20 iterations, each "
-            "dominated by one sparse LDL factorisation of the KKT system.",
-        ]
-    )
-    summary: dict[str, Any] = {"source": source, "level": res["level"]}
-    m = res.get("mpc_step")
-    if m is not None:
-
-        def spread(key: str) -> list[float | None]:
-            t = m.get(key) or []
-            return [min(t), max(t)] if t else [None, None]
-
-        rows = [
-            ["fast (Clarabel, fixed pattern)", m["fast_median_s"], *spread("fast_times_s"), 1.0,
-             TARGETS["fast_median_s"]],
-            ["cvxpy reference (DPP)", m["cvxpy_median_s"], *spread("cvxpy_times_s"),
-             m["speedup_vs_cvxpy"], None],
-            ["IpoptMPC", m["ipopt_median_s"], *spread("ipopt_times_s"), m["speedup_vs_ipopt"],
-             None],
-        ]  # fmt: skip
-        pdf.table(
-            Table(
-                f"MPC step, {m['agents']} agents, H = {m['horizon']}, {m['states']} states",
-                ["controller", "median s per step", "min s", "max s", "median / fast", "target s"],
-                rows,
-                caption=(
-                    f"Targets: fast <= {TARGETS['fast_median_s'] * 1e3:g} ms, >= "
-                    f"{TARGETS['speedup_vs_cvxpy']:g}x faster than cvxpy, >= "
-                    f"{TARGETS['speedup_vs_ipopt']:g}x faster than IPOPT. Largest relative "
-                    f"objective difference fast/cvxpy {_s(m['objective_rel_diff'], '')}, "
-                    f"largest first-input difference {_s(m['first_input_diff_max'], '')} "
-                    "(within the solvers' tolerance; see tests/test_fast.py). Timed steps whose "
-                    f"solve did not end 'optimal': {_not_optimal(m)}. IpoptMPC's time varies "
-                    "most with the state (its first steps, with large motions, need the most "
-                    "iterations), so its median and ratio depend on how many states are timed: "
-                    f"the full benchmark times {BenchConfig.make('full').mpc_states}, a quick "
-                    f"one {BenchConfig.make('quick').mpc_states}."
-                ),
-                csv="performance_mpc_step.csv",
-            )
-        )
-        summary["mpc_step"] = {k: m[k] for k in m if not k.endswith("times_s")}
-        k = m.get("kkt")
-        if k:
-            pdf.paragraph(
-                "What the factorisations cost (trajopt.bench.kkt_work; counted, not a bound): "
-                f"the KKT system of this step has order {k['dim']}; under QDLDL's AMD ordering "
-                f"its factor has {k['nnz_L']} entries below the diagonal (largest column "
-                f"{k['largest_column_of_L']}) and one factorisation takes "
-                f"{k['multiply_adds']:.3g} multiply-adds. A step does "
-                f"{k['iterations_median'] + 1:g} of them (median iterations + 1): "
-                f"{_s(k['step_factor_qdldl_s'])} at the qdldl package's measured rate "
-                f"({k['refactor_multiply_adds_per_s']:.3g} per second; an estimate of Clarabel's "
-                f"share of the {_s(m['fast_median_s'])} step, which also holds its triangular "
-                "solves with iterative refinement and the cone scalings), and "
-                f"{_s(k['step_factor_at_peak_s'])} at one core's dense matrix-product rate "
-                f"({k['peak_multiply_adds_per_s']:.3g} per second), an optimistic price that a "
-                "supernodal code on fronts this small would not reach. So the "
-                f"{_s(TARGETS['fast_median_s'])} target is not excluded by the arithmetic of "
-                "this system; it would take a compiled interior-point method that factorises "
-                "near the dense rate and spends little else per iteration. Clarabel's "
-                "supernodal factorisation (faer) is slower than QDLDL at this size."
-            )
-    a = res["attitude_batch"]
-    pdf.paragraph(
-        f"Batched attitude relaxation (Lemma 1, {a['batch']} cost matrices): "
-        f"maximize_alignment(method='eig') {a['eig_solves_per_s']:.3g} agent-solves per second "
-        f"(numpy eigh on (N, 4, 4)); method='closed_form' (QUEST-style Newton on the "
-        f"characteristic polynomial and an adjugate column, trajopt.attitude.eigh_4x4_top) "
-        f"{a['closed_form_solves_per_s']:.3g} per second, largest value difference "
-        f"{a['closed_form_max_value_error']:.1e}, largest rotation difference where the optimum "
-        f"is unique {a['closed_form_max_rotation_error_unique']:.1e}. Target "
-        f"{TARGETS['attitude_solves_per_s']:.0e}."
-    )
-    summary["attitude_batch"] = a
-    rows_s = res["scaling"]
-    fit = res.get("scaling_fit")
-    work = res.get("scaling_work_fit")
-    pdf.table(
-        Table(
-            "Scaling of the fast MPC step (random rigid sparse graphs, about 6 measured "
-            "bearings per agent)",
-            [
-                "agents N",
-                "horizon H",
-                "N H",
-                "median s per step",
-                "peak memory MB",
-                "factorisation multiply-adds",
-                "note",
-            ],
-            [
-                [
-                    r["agents"],
-                    r["horizon"],
-                    r["agents"] * r["horizon"],
-                    r.get("median_s"),
-                    r.get("peak_memory_mb"),
-                    r.get("factor_multiply_adds"),
-                    r["reason"] if r.get("skipped") else ", ".join(sorted(set(r["statuses"]))),
-                ]
-                for r in rows_s
-            ],
-            caption=(
-                "Peak memory: the resident set of the benchmark process during the case "
-                "(Python, numpy, cvxpy and Clarabel included). Fitted exponent of time "
-                "against N H: "
-                + ("-" if fit is None else f"{fit['exponent']:.2f} ({fit['points']} cases)")
-                + f", target <= {TARGETS['scaling_exponent']}; target for N = 1000, H = 10: "
-                f"<= {TARGETS['n1000_h10_s']:g} s per step. Factorisation multiply-adds: the "
-                "work of one LDL^T factorisation of the case's KKT pattern under QDLDL's AMD "
-                "ordering (trajopt.bench.factor_statistics), one per interior-point iteration "
-                "(cases on faer use the same ordering with a supernodal factor); "
-                "the work's fitted exponent against N H is "
-                + ("-" if work is None else f"{work['exponent']:.2f} ({work['points']} cases)")
-                + _nh_exponents_text(res.get("scaling_work_fit_nh"))
-                + ". It is the exponent of the factorisation work alone: the step time tends "
-                "to it as the factorisation comes to dominate the per-iteration overhead."
-            ),
-            csv="performance_scaling.csv",
-        )
-    )
-
-    def draw(sub: Any) -> None:
-        ax = sub.add_subplot(1, 1, 1)
-        marks = {5: "o", 10: "s", 20: "^"}
-        for h in sorted({r["horizon"] for r in rows_s}):
-            run_ = [r for r in rows_s if r["horizon"] == h and r.get("median_s")]
-            skip = [r for r in rows_s if r["horizon"] == h and r.get("skipped")]
-            mk = marks.get(h, "D")
-            if run_:
-                ax.loglog(
-                    [r["agents"] * h for r in run_],
-                    [r["median_s"] for r in run_],
-                    mk,
-                    label=f"H = {h}",
-                )
-            if skip:
-                ax.loglog(
-                    [r["agents"] * h for r in skip],
-                    [r["predicted_s"] for r in skip],
-                    mk,
-                    mfc="none",
-                    color="0.5",
-                    label=f"H = {h}, not run (predicted)",
-                )
-        if fit is not None:
-            x = np.array(
-                [
-                    min(r["agents"] * r["horizon"] for r in rows_s),
-                    max(r["agents"] * r["horizon"] for r in rows_s),
-                ],
-                dtype=float,
-            )
-            ax.loglog(
-                x,
-                np.exp(fit["log_intercept"]) * x ** fit["exponent"],
-                "k--",
-                lw=0.8,
-                label=f"fit: time ~ (N H)^{fit['exponent']:.2f}",
-            )
-        ax.axhline(TARGETS["n1000_h10_s"], color="r", lw=0.6, ls=":", label="1 s")
-        ax.set_xlabel("N H (agents x horizon)")
-        ax.set_ylabel("median wall time per MPC step (s)")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-
-    predicted = any(r.get("skipped") and r.get("predicted_s") for r in rows_s)
-    pdf.figure(
-        draw,
-        "Time per fast ConvexMPC step against N H on log axes, with the least-squares power law"
-        + (
-            "; hollow grey markers are cases predicted from the fit and not run (budget)."
-            if predicted
-            else "; every case of the grid was run."
-        ),
-        height=3.6,
-    )
-    pdf.paragraph(
-        "Why the targets are missed where they are: each interior-point iteration factorises "
-        "the KKT system, whose fill is set by the coupling inside a stage (the bearing rows tie "
-        "each edge's two positions to the measuring agent's lifted attitude; the separation "
-        "rows matter little: removing all of them changed the 7-agent step by 1.5%) and along "
-        "the horizon; on a 3-D neighbourhood graph the separators grow like a power of N H, so "
-        "the work of one factorisation grows faster than linearly (its fitted exponent is in the "
-        "scaling table's caption; nested dissection on 3-D meshes needs work of order n^2 too), "
-        "and the step time follows it once the factorisation dominates the per-iteration "
-        "overhead. From N H >= 600 (H >= 10) the supernodal faer "
-        "factorisation is used, 1.4-1.9x faster there than QDLDL. The cvxpy route spends most "
-        "of its time in the same solver on a larger formulation, which bounds the speed-up; the "
-        "rest is its per-step canonicalisation. A first-order solver (SCS, warm-started) was "
-        "2-3x slower than Clarabel on the 7-agent step (docstring of "
-        "trajopt/controllers/fast.py)."
-    )
-    summary["scaling"] = [
-        {
-            k: r.get(k)
-            for k in (
-                "agents",
-                "horizon",
-                "median_s",
-                "peak_memory_mb",
-                "factor_multiply_adds",
-                "skipped",
-            )
-        }
-        for r in rows_s
-    ]
-    summary["scaling_fit"] = fit
-    summary["scaling_work_fit"] = work
-    summary["scaling_work_fit_nh"] = res.get("scaling_work_fit_nh")
-    return summary
-
-
 __all__ = [
     "BenchConfig",
     "case_work",
@@ -1018,10 +758,12 @@ __all__ = [
     "bench_mpc_step",
     "bench_scaling",
     "fit_exponent",
+    "format_seconds",
     "format_table",
     "machine_info",
+    "nh_exponents_text",
+    "not_optimal_text",
     "run",
     "scaling_case",
-    "section_performance",
     "write_json",
 ]

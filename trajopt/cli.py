@@ -210,8 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "report",
         help="write paper-reproduction.pdf and comparison.pdf",
-        description="Write paper-reproduction.pdf, comparison.pdf and the raw numbers as CSV "
-        "files into DIR. --quick uses smaller grids (same sections).",
+        description="Write paper-reproduction.pdf and comparison.pdf (typeset by Typst), the raw "
+        "numbers as CSV files and the figures as SVG into DIR. --quick uses smaller grids (same "
+        "sections).",
     )
     p.add_argument("--quick", action="store_true", help="smaller grids, a few minutes")
     p.add_argument(
