@@ -10,7 +10,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: all venv test test-all lint format report report-quick bench lab clean
+.PHONY: all venv test test-all lint format report report-quick bench bench-doc lab clean
 
 all: test
 
@@ -44,6 +44,10 @@ report-quick: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/trajopt bench --json reports/bench.json
+
+# regenerate the tables of docs/performance.md from benchmarks/results/*.json
+bench-doc: $(STAMP)
+	$(BIN)/python -m trajopt.report.perfdoc docs/performance.md
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

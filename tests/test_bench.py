@@ -1,5 +1,5 @@
-"""Tests for how the benchmark is presented (the performance section of comparison.pdf) and the
-layering (bench never imports the reports).
+"""Tests for how the benchmark is presented: the performance section of comparison.pdf and the
+generated tables of docs/performance.md; and the layering (bench never imports the reports).
 
 The benchmark's own measurements are tested in tests/test_cli.py and tests/test_fast.py (no
 timing is asserted anywhere).
@@ -17,7 +17,7 @@ import pytest
 from pypdf import PdfReader
 
 from trajopt import bench, report
-from trajopt.report import Document, Section
+from trajopt.report import Document, Section, perfdoc
 from trajopt.report.sections import performance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,6 +82,34 @@ def test_performance_page_without_mpc_says_so(tmp_path, monkeypatch):
     cfg = report.ReportConfig.make(True, progress=False, controllers=("gradient",))
     text = page_text(tmp_path, cfg)
     assert "The MPC step comparison was not run" in text and "Scaling of the fast MPC step" in text
+
+
+def test_docs_performance_tables_equal_the_recorded_results():
+    """The generated blocks of docs/performance.md are what their recorded JSON files give:
+    rerun `python -m trajopt.report.perfdoc` after recording a new benchmark."""
+    doc = ROOT / "docs" / "performance.md"
+    blocks = perfdoc.generated_blocks(doc.read_text())
+    assert blocks, "docs/performance.md has no generated block"
+    for src, body, _ in blocks:
+        res = json.loads((ROOT / src).read_text())
+        assert body == perfdoc.render_bench_markdown(res, src), src
+
+
+def test_perfdoc_rewrites_only_the_generated_blocks(tmp_path, tiny_result):
+    (tmp_path / "r.json").write_text(json.dumps(tiny_result))
+    doc = tmp_path / "docs" / "p.md"
+    doc.parent.mkdir()
+    doc.write_text(
+        "# t\n<!-- BEGIN GENERATED FROM r.json -->\nstale\n<!-- END GENERATED -->\nend\n"
+    )
+    assert perfdoc.update_doc(doc) is True
+    text = doc.read_text()
+    assert text.startswith("# t\n<!-- BEGIN") and text.endswith("<!-- END GENERATED -->\nend\n")
+    assert "stale" not in text and "| 7 | 2 | 14 |" in text
+    assert perfdoc.update_doc(doc) is False
+    doc.write_text("<!-- BEGIN GENERATED FROM missing.json -->\n<!-- END GENERATED -->\n")
+    with pytest.raises(Exception, match="missing.json: no such file"):
+        perfdoc.update_doc(doc)
 
 
 def test_bench_does_not_import_the_reports():
