@@ -10,7 +10,7 @@ Examples
 --------
 >>> from trajopt.tables import Table
 >>> c = SectionContent(findings=["Two plus two is four."])
->>> c.add_table(Table("sums", ["a", "a + a"], [[2, 4]], key="sums"))
+>>> _ = c.add_table(Table("sums", ["a", "a + a"], [[2, 4]], key="sums"))
 >>> c.to_json({})["tables"]["sums"]["cells"]
 [['2', '4']]
 """

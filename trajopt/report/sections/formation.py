@@ -150,27 +150,37 @@ def _controller_rows(runs: list[Run], scenario: Any) -> list[list[Any]]:
     return rows
 
 
+def _call(sc: Any) -> str:
+    """The scenario's builder as called: ``paper_rigid()``."""
+    return sc.name.replace("-", "_") + "()"
+
+
+def _tol_text(x: float) -> str:
+    return f"{x:.0e}".replace("e-0", "e-").replace("e+0", "e")
+
+
 def _scenario_findings(sc: Any, runs: list[Run], table: Table) -> list[str]:
     """One sentence per fact: how many converged and the fastest; shape spread if not rigid."""
     rows = [dict(zip(CONTROLLER_COLUMNS, row, strict=True)) for row in table.rows]
     ran = [r for r in rows if r["steps run"] is not None]
     done = [r for r in ran if r["steps to 1e-6"] is not None]
     if not ran:
-        return [f"On {sc.name}() no controller produced a run."]
+        return [f"On {_call(sc)}, no controller produced a run."]
     if not done:
         return [
-            f"On {sc.name}() none of the {len(ran)} controllers reached bearing error "
-            f"{CONVERGED_TOL:g} within {max(r['steps run'] for r in ran)} steps."
+            f"On {_call(sc)}, none of the {len(ran)} controllers reached bearing error "
+            f"{_tol_text(CONVERGED_TOL)} within {max(r['steps run'] for r in ran)} steps."
         ]
     best = min(done, key=lambda r: r["steps to 1e-6"])
     out = [
-        f"On {sc.name}() {len(done)} of {len(ran)} controllers reached bearing error "
-        f"{CONVERGED_TOL:g}, the fastest ({best['controller']}) in {best['steps to 1e-6']} steps."
+        f"On {_call(sc)}, {len(done)} of {len(ran)} controllers reached bearing error "
+        f"{_tol_text(CONVERGED_TOL)}, the fastest ({best['controller']}) in "
+        f"{best['steps to 1e-6']} steps."
     ]
     res = [r["shape residual"] for r in done if r["shape residual"] is not None]
     if not sc.rigidity().rigid and len(res) > 1:
         out.append(
-            f"Their final shapes on {sc.name}() differ from the desired one by residuals "
+            f"Their final shapes on {_call(sc)} differ from the desired one by residuals "
             f"{min(res):.2f} to {max(res):.2f}, as expected of a target that is not unique."
         )
     return out
@@ -186,7 +196,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
                 sc.target_configuration(), None, sc.edges, fig=fig, note=False
             ),
             f"(paper Fig. 1{'' if first else ', with the extra edges'}) Desired formation of "
-            f"{sc.name}(): agents 1..{sc.n}, arrows from the measuring agent to the measured "
+            f"{_call(sc)}: agents 1..{sc.n}, arrows from the measuring agent to the measured "
             "one, body triads (x red, y green, z blue).",
             size=(4.6, 3.8),
         )
@@ -205,7 +215,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
                 fig=fig,
                 note=False,
             ),
-            f"(paper Fig. 2) Final formation of {r.label} on {sc.name}() after {tr.n_steps} "
+            f"(paper Fig. 2) Final formation of {r.label} on {_call(sc)} after {tr.n_steps} "
             "steps (blue) and the desired one (red). Left: as simulated. Right: mapped onto "
             "the desired formation by the best similarity transform (translation, scale, "
             "global rotation), which leaves body-frame bearings unchanged. Every controller's "
@@ -218,7 +228,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
         FigureSpec(
             f"error_{slug}",
             lambda fig: plots.figure_timeseries(trs, "error", fig=fig),
-            f"Bearing error φ(k) of eq. (7) on {sc.name}(), log scale.",
+            f"Bearing error φ(k) of eq. (7) on {_call(sc)}, log scale.",
             size=(6.6, 3.0),
         )
     )
@@ -227,7 +237,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
         FigureSpec(
             f"omega_{slug}",
             lambda fig: plots.figure_timeseries(trs, "omega", fig=fig),
-            f"(paper Fig. 3) Angular velocity input |ω_i(k)| per agent on {sc.name}(), held "
+            f"(paper Fig. 3) Angular velocity input |ω_i(k)| per agent on {_call(sc)}, held "
             "over each step.",
             size=(6.6, h),
         )
@@ -236,7 +246,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
         FigureSpec(
             f"cost_{slug}",
             lambda fig: plots.figure_timeseries(trs, "cost", fig=fig),
-            f"(paper Fig. 4) Cost of eq. (17) per step on {sc.name}(): bearing part φ(k), "
+            f"(paper Fig. 4) Cost of eq. (17) per step on {_call(sc)}: bearing part φ(k), "
             "energy part ½⟨W¹v, v⟩ + ½⟨W²ω, ω⟩ summed over agents, and their sum.",
             size=(6.6, h),
         )
@@ -303,7 +313,7 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         ok = [r for r in runs if r.ok]
         slug = sc.name.replace("-", "_")
         table = controller_table(
-            runs, sc, f"Controllers on {sc.name}(), {cfg.steps} steps", f"controllers_{slug}.csv"
+            runs, sc, f"Controllers on {_call(sc)}, {cfg.steps} steps", f"controllers_{slug}.csv"
         )
         c.add_table(table)
         before = len(c.figures)
@@ -313,6 +323,7 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         scenarios.append(
             {
                 "name": sc.name,
+                "call": _call(sc),
                 "slug": slug,
                 "rigid": bool(sc.rigidity().rigid),
                 "m": sc.m,

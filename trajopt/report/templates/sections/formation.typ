@@ -16,12 +16,13 @@
     #paper-eq("7", $ phi = 1/2 sum_((i, j) in cal(E)) norm(b^*_(i j) - b_(i j))^2, $)
     #paper-eq("17", $ phi + 1/2 chevron.l W^1 v, v chevron.r + 1/2 chevron.l W^2 omega, omega chevron.r. $)
     The paper's control law (Section IV) is, as printed,
-    #paper-eq("19", $ max_(v_i, Omega_i) sum_((i, j) in cal(E))
+    #paper-eq("19", $ max_(v_i, Omega_i) quad & sum_((i, j) in cal(E))
       chevron.l cal(A)^dagger (overline(p)_(i j) b^*_(i j)), Z_i chevron.r
       + 1/2 chevron.l tilde(W)^1 xi_i, xi_i chevron.r
-      + 1/2 chevron.l tilde(W)^2 Omega_i, Omega_i chevron.r
-      quad "s.t." quad Z_i succ.eq 0, "tr" Z_i = 1,
-      Z_i (k+1) = Z_i (k) + epsilon Omega_i (k), X_i (k+1) = X_i (k) + epsilon xi_i (k) Z_i (k) $)
+      + 1/2 chevron.l tilde(W)^2 Omega_i, Omega_i chevron.r \
+      "s.t." quad & Z_i succ.eq 0, quad "tr" Z_i = 1, \
+      & Z_i (k+1) = Z_i (k) + epsilon Omega_i (k), quad
+        X_i (k+1) = X_i (k) + epsilon xi_i (k) Z_i (k) $)
     with $Omega_i = cal(A)^dagger (hat(omega)_i)$, $xi_i = cal(A)^dagger (v_i)$,
     $X_i = cal(A)^dagger (p_i)$. Read literally it is ill posed (the energy enters a maximisation
     with $+$; $cal(A)^dagger$ of a vector is undefined; the hard linearised step is infeasible
@@ -44,7 +45,7 @@
     rotation).
   ]
   for sc in d.scenarios {
-    heading(level: 2)[Scenario #raw(sc.name + "()") (#sc.m edges, #if sc.rigid [rigid] else [NOT rigid])]
+    heading(level: 2)[Scenario #raw(sc.call) (#sc.m edges, #if sc.rigid [rigid] else [NOT rigid])]
     [#sc.setup]
     data-table(s.tables.at(sc.table))
     for k in sc.figures { data-figure(s.figures.at(k)) }
