@@ -218,8 +218,7 @@ def _figures(c: SectionContent, sc: Any, ok: list[Run], slug: str, first: bool) 
             f"(paper Fig. 2) Final formation of {r.label} on {_call(sc)} after {tr.n_steps} "
             "steps (blue) and the desired one (red). Left: as simulated. Right: mapped onto "
             "the desired formation by the best similarity transform (translation, scale, "
-            "global rotation), which leaves body-frame bearings unchanged. Every controller's "
-            f"final formation is in final_formation_{slug}.csv.",
+            "global rotation), which leaves body-frame bearings unchanged.",
             size=(6.6, 3.4),
         )
     )
@@ -315,6 +314,11 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         table = controller_table(
             runs, sc, f"Controllers on {_call(sc)}, {cfg.steps} steps", f"controllers_{slug}.csv"
         )
+        if ok:
+            table.note = (
+                f"Per-step series of every run: timeseries_{slug}.csv; final formations: "
+                f"final_formation_{slug}.csv (beside this PDF)."
+            )
         c.add_table(table)
         before = len(c.figures)
         _figures(c, sc, ok, slug, first=k == 1)

@@ -187,7 +187,7 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
                 ["median time, SDP (s)", summary["median_time_sdp_s"]],
                 ["time ratio SDP / eigenvector (medians)", summary["time_ratio_sdp_over_eig"]],
             ],
-            caption="Per-instance values: lemma1_instances.csv.",
+            note="One row per instance: lemma1_instances.csv beside this PDF.",
             key="summary",
         )
     )
