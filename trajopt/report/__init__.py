@@ -27,7 +27,7 @@ As a JSON file in the build directory, read by Typst's ``json()`` (its path pass
 Typst values and are set as text, never parsed as markup: a controller name, an error message
 or a study's finding prints as written, with nothing to escape. The math and the prose live in
 the ``.typ`` files, where Typst checks them; the numbers live in the JSON, where a user can
-read them; and the PDF can be recompiled by hand from ``build/`` with the ``typst`` command.
+read them; and a PDF can be recompiled by hand from ``build/`` (:mod:`~trajopt.report.typeset`).
 
 Examples
 --------

@@ -5,8 +5,10 @@ A document is typeset in three steps: :func:`draw_figures` saves each figure of 
 :func:`compile_pdf` copies the package's templates to ``<out>/build/``, writes the document's
 data there as JSON and compiles ``build/main.typ`` with Typst (the ``typst`` package, fonts
 included, system fonts ignored so that every machine gives the same pages). The build
-directory stays, so a PDF can be recompiled by hand:
-``typst compile --root OUT OUT/build/main.typ --input data=/build/NAME.json``.
+directory stays, so a PDF can be recompiled by hand after editing a template or the data:
+``typst.compile("OUT/build/main.typ", output="x.pdf", root="OUT",
+sys_inputs={"data": "/build/NAME.json"})``, or with the Typst command line
+(``typst compile --root OUT OUT/build/main.typ --input data=/build/NAME.json``).
 
 Examples
 --------

@@ -1,6 +1,7 @@
 // The root of every trajopt report. The data file is named by the input `data` (a path from
-// the root, e.g. "/build/comparison.json"); trajopt.report writes it and compiles this file:
-//   typst compile --root OUT OUT/build/main.typ --input data=/build/comparison.json
+// the root, e.g. "/build/comparison.json"); trajopt.report writes it and compiles this file
+// (by hand: typst.compile("OUT/build/main.typ", root="OUT", sys_inputs={"data": ...}), or
+//   typst compile --root OUT OUT/build/main.typ --input data=/build/comparison.json).
 // Each section's data names the template function that sets it (`s.template`).
 
 #import "look.typ": report
