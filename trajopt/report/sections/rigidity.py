@@ -17,7 +17,7 @@ import numpy as np
 from trajopt.report.config import ReportConfig
 from trajopt.report.content import SectionContent
 from trajopt.studies.result import FigureSpec
-from trajopt.tables import Table
+from trajopt.tables import Table, cell_text
 
 __all__ = ["BRANCH", "quiet_scenarios", "section"]
 
@@ -97,7 +97,7 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
     c.findings = [
         f"The paper's graph ({sp.m} edges) has rigidity rank {rp.rank} of the {rp.required} "
         f"needed, so its bearings fix every edge's direction but not its length.",
-        f"Doubling its branch 1-5-6-7 keeps every bearing (error {err:.0e}) but changes the "
+        f"Doubling its branch 1-5-6-7 keeps every bearing (error {cell_text(err)}) but changes the "
         f"shape (residual {resid:.2f}): the paper's target formation is not unique.",
         f"paper_rigid() ({sr.m} edges) has rank {rr.rank} of {rr.required} and is "
         f"{'rigid' if rr.rigid else 'NOT rigid'}.",
