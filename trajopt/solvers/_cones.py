@@ -5,10 +5,9 @@ convention of Clarabel's ``PSDTriangleConeT``: the upper triangle column by colu
 entries scaled by ``sqrt(2)`` (so ``<svec(X), svec(Y)> = tr(XY)``). The Nesterov-Todd scaling
 follows Clarabel's: with ``S = L1 L1^T``, ``Z = L2 L2^T`` and the singular value
 decomposition ``L2^T L1 = U diag(lam) V^T``, ``R = L1 V diag(lam)^(-1/2)``, ``W x = svec(R^T X
-R)``, ``W z = W^(-T) s = lam`` (a diagonal matrix) and ``W^T W`` is the symmetric Kronecker
-product of ``R R^T`` with itself.
-Eigenvalues and the singular value decomposition are cyclic Jacobi iterations, accurate to
-working precision on these sizes and free of LAPACK call overhead.
+R)`` and ``W z = W^(-T) s = lam`` (a diagonal matrix). Eigenvalues and the singular value
+decomposition are cyclic Jacobi iterations, accurate to working precision on these sizes and
+free of LAPACK call overhead.
 """
 
 from __future__ import annotations
@@ -166,28 +165,6 @@ def jacobi_svd(M, U, sig, V, m):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def skron(A, out, m):
-    """Matrix ``out`` (``nd x nd``) of the map ``svec(X) -> svec(A X A)`` for symmetric ``A``."""
-    col = 0
-    for l in range(m):
-        for k in range(l + 1):
-            row = 0
-            for j in range(m):
-                for i in range(j + 1):
-                    if i == j and k == l:
-                        v = A[i, k] * A[k, j]
-                    elif i == j:
-                        v = SQRT2 * A[i, k] * A[l, j]
-                    elif k == l:
-                        v = SQRT2 * A[i, k] * A[k, j]
-                    else:
-                        v = A[i, k] * A[l, j] + A[i, l] * A[k, j]
-                    out[row, col] = v
-                    row += 1
-            col += 1
-
-
-@njit(cache=True, fastmath=FASTMATH)
 def congruence(Rm, x, y, transpose, m, X, T):
     """``y = svec(Rm^T X Rm)`` (``transpose`` False) or ``svec(Rm X Rm^T)`` with ``X = mat(x)``.
 
@@ -224,10 +201,11 @@ def congruence(Rm, x, y, transpose, m, X, T):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def nt_scaling(s, z, R, Rinv, lam, Hs, Hsinv, m, W1, W2, W3, W4, W5):
+def nt_scaling(s, z, R, Rinv, lam, m, W1, W2, W3, W4, W5):
     """Nesterov-Todd scaling of one cone at ``(s, z)``; False when either is not positive
-    definite. Fills ``R``, ``R^(-1)``, ``lam`` and the ``nd x nd`` matrices ``W^T W`` and its
-    inverse."""
+    definite. Fills ``R``, ``R^(-1)`` and ``lam``. ``W^T W`` is never formed: near a
+    rank-deficient optimum its condition number is ``1 / mu^2``, and only the congruences with
+    ``R^(-1)`` keep the scaled quantities accurate."""
     svec_to_mat(s, W1, m)
     if not cholesky(W1, W2, m):  # W2 = L1
         return False
@@ -254,17 +232,6 @@ def nt_scaling(s, z, R, Rinv, lam, Hs, Hsinv, m, W1, W2, W3, W4, W5):
             for k in range(m):
                 acc += W4[k, i] * W3[j, k]
             Rinv[i, j] = acc / np.sqrt(lam[i])
-    for i in range(m):  # W1 = R R^T, W2 = Rinv^T Rinv
-        for j in range(m):
-            a1 = 0.0
-            a2 = 0.0
-            for k in range(m):
-                a1 += R[i, k] * R[j, k]
-                a2 += Rinv[k, i] * Rinv[k, j]
-            W1[i, j] = a1
-            W2[i, j] = a2
-    skron(W1, Hs, m)
-    skron(W2, Hsinv, m)
     return True
 
 

@@ -57,7 +57,7 @@ def _scale_cones(dims, prob, scal, s, z, work):
     applied: ``s``, ``z`` start at the first nonnegative row)."""
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     W1, W2, W3, W4, W5 = work
     nn = 2 * (H + 1) * nc
     for i in range(nn):
@@ -69,8 +69,7 @@ def _scale_cones(dims, prob, scal, s, z, work):
     for ci in range(H * npsd):
         o = nn + ci * nd
         ok = nt_scaling(
-            s[o : o + nd], z[o : o + nd], Rp[ci], Rinvp[ci], lamp[ci], Hsp[ci], Hsinvp[ci], m,
-            W1, W2, W3, W4, W5,
+            s[o : o + nd], z[o : o + nd], Rp[ci], Rinvp[ci], lamp[ci], m, W1, W2, W3, W4, W5
         )  # fmt: skip
         if not ok:
             return False
@@ -81,7 +80,7 @@ def _scale_cones(dims, prob, scal, s, z, work):
 def _identity_scaling(dims, prob, scal):
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     for i in range(2 * (H + 1) * nc):
         hnn[i] = 1.0 if act[i] else 0.0
         hinv[i] = hnn[i]
@@ -91,10 +90,6 @@ def _identity_scaling(dims, prob, scal):
             for j in range(m):
                 Rp[ci, i, j] = 1.0 if i == j else 0.0
                 Rinvp[ci, i, j] = Rp[ci, i, j]
-        for i in range(nd):
-            for j in range(nd):
-                Hsp[ci, i, j] = 1.0 if i == j else 0.0
-                Hsinvp[ci, i, j] = Hsp[ci, i, j]
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -157,7 +152,7 @@ def _step_length(dims, prob, scal, s, z, ds, dz, amax, work):
     """Largest step ``<= amax`` keeping the cone parts of ``s`` and ``z`` in their cones."""
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     W1, W2, W3, W4, W5 = work
     nn = 2 * (H + 1) * nc
     a = amax
@@ -226,8 +221,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     nnc = H * npsd
     scal = (
         np.zeros(2 * (H + 1) * nc), np.zeros(2 * (H + 1) * nc), np.zeros((nnc, m, m)),
-        np.zeros((nnc, m, m)), np.zeros((nnc, m)), np.zeros((nnc, nd, nd)),
-        np.zeros((nnc, nd, nd)),
+        np.zeros((nnc, m, m)), np.zeros((nnc, m)), np.zeros((nnc, nd, nx)),
     )  # fmt: skip
     fac = (np.zeros((H + 1, nz, nz)), np.zeros((H, nu, nu)), np.zeros((H, nu, nx)),
            np.zeros((H + 1, nx, nx)))  # fmt: skip
@@ -281,6 +275,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     tmp = np.zeros(nd)
     tmp2 = np.zeros(nd)
     xi = np.zeros(n)
+    adx = np.zeros(mt)
     xm = np.zeros(n)
     Px1 = np.zeros(n)
     Pxm = np.zeros(n)
@@ -476,20 +471,13 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
                 break
             _lin(dx, 1.0, sol1[:n], dtau, sol2[:n])
             _lin(dz, 1.0, sol1[n:], dtau, sol2[n:])
-            # ds = -dsc - H_s dz (cone rows), 0 on the equality rows
+            # ds from the linearised primal rows A dx + ds - b dtau = -r_z (r_z = dsc - rhs_z):
+            # the same as -dsc - H_s dz in exact arithmetic, but exact whatever H_s's condition
+            _fill(adx, 0.0)
+            apply_A(dims, prob, dx, adx, 1.0)
             _fill(ds[:oc], 0.0)
-            nn = 2 * (H + 1) * nc
-            for i in range(nn):
-                j = oc + i
-                ds[j] = -dsc[j] - scal[0][i] * dz[j]
-            for ci in range(nnc):
-                o = oc + nn + ci * nd
-                Hs = scal[5][ci]
-                for i in range(nd):
-                    acc = 0.0
-                    for t in range(nd):
-                        acc += Hs[i, t] * dz[o + t]
-                    ds[o + i] = -dsc[o + i] - acc
+            for j in range(oc, mt):
+                ds[j] = rhs[n + j] - dsc[j] - adx[j] + bvec[j] * dtau
             dkap = -(rhs_kap + kap * dtau) / tau
             # step length
             amax = 1.0

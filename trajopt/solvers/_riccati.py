@@ -27,18 +27,24 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from trajopt.solvers._cones import FASTMATH
+from trajopt.solvers._cones import FASTMATH, congruence
 
 
 @njit(cache=True, fastmath=FASTMATH)
 def assemble(dims, prob, scal, fac, eps):
-    """Stage Hessians ``H_k = P_k + eps I + A_c,k^T H_s^(-1) A_c,k`` into ``fac[0]``."""
+    """Stage Hessians ``H_k = P_k + eps I + A_c,k^T H_s^(-1) A_c,k`` into ``fac[0]``; for a PSD
+    cone the term is ``M^T M`` with ``M = W^(-T) G`` (kept in ``scal[5]``), positive
+    semidefinite by construction."""
     H, nx, nu, nc, npsd, m, nd = dims
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     Hk = fac[0]
     nz = nu + nx
     noff = (H + 1) * nc
+    col = np.empty(nd)
+    out = np.empty(nd)
+    X = np.empty((m, m))
+    T = np.empty((m, m))
     for k in range(H + 1):
         for i in range(nz):
             for j in range(nz):
@@ -55,23 +61,21 @@ def assemble(dims, prob, scal, fac, eps):
                 for b in range(cnt):
                     Hk[k, ia, cidx[k, r, b]] += va * cval[k, r, b]
         if k >= 1:
-            for c in range(npsd):
+            for c in range(npsd):  # M = W^-T G column by column, H_xx += M^T M
                 ci = (k - 1) * npsd + c
-                Hinv = Hsinvp[ci]
+                M = Mk[ci]
                 Gc = G[k - 1, c]
-                T = np.zeros((nd, nx))
-                for i in range(nd):
+                for j in range(nx):
                     for t in range(nd):
-                        h = Hinv[i, t]
-                        for j in range(nx):
-                            T[i, j] += h * Gc[t, j]
+                        col[t] = Gc[t, j]
+                    congruence(Rinvp[ci], col, out, True, m, X, T)
+                    for t in range(nd):
+                        M[t, j] = out[t]
                 for t in range(nd):
                     for i in range(nx):
-                        g = Gc[t, i]
-                        if g == 0.0:
-                            continue
+                        g = M[t, i]
                         for j in range(nx):
-                            Hk[k, nu + i, nu + j] += g * T[t, j]
+                            Hk[k, nu + i, nu + j] += g * M[t, j]
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -246,7 +250,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
     """One regularised solve of the KKT system (``rhs``, ``out`` flat: ``[w | z]``)."""
     H, nx, nu, nc, npsd, m, nd = dims
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     nz = nu + nx
     n = (H + 1) * nz
     oh = n + (H + 1) * nx
@@ -267,19 +271,18 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
             for a in range(ccnt[k, r]):
                 g[k, cidx[k, r, a]] += t * cval[k, r, a]
     tz = np.empty(nd)
-    for k in range(1, H + 1):
+    tz2 = np.empty(nd)
+    X = np.empty((m, m))
+    T = np.empty((m, m))
+    for k in range(1, H + 1):  # g_x -= G^T H_s^-1 r = M^T (W^-T r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
             o = op + ci * nd
-            for i in range(nd):
-                acc = 0.0
-                for t in range(nd):
-                    acc += Hsinvp[ci, i, t] * rhs[o + t]
-                tz[i] = acc
-            Gc = G[k - 1, c]
+            congruence(Rinvp[ci], rhs[o : o + nd], tz, True, m, X, T)
+            M = Mk[ci]
             for t in range(nd):
                 for j in range(nx):
-                    g[k, nu + j] -= Gc[t, j] * tz[t]
+                    g[k, nu + j] -= M[t, j] * tz[t]
     w = out[:n].reshape((H + 1, nz))
     y = out[n:oh].reshape((H + 1, nx))
     c2 = rhs[n:oh].reshape((H + 1, nx))
@@ -292,21 +295,18 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
             ih = k * nc + r
             out[oh + ih] = hinv[ih] * (aw - rhs[oh + ih])
             out[ol + ih] = hinv[(H + 1) * nc + ih] * (-aw - rhs[ol + ih])
-    for k in range(1, H + 1):
+    for k in range(1, H + 1):  # z = W^-1 (W^-T (-G x - r)) = W^-1 (-M x - W^-T r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
             o = op + ci * nd
-            Gc = G[k - 1, c]
+            congruence(Rinvp[ci], rhs[o : o + nd], tz, True, m, X, T)
+            M = Mk[ci]
             for t in range(nd):
-                acc = -rhs[o + t]
+                acc = -tz[t]
                 for j in range(nx):
-                    acc -= Gc[t, j] * w[k, nu + j]
-                tz[t] = acc
-            for i in range(nd):
-                acc = 0.0
-                for t in range(nd):
-                    acc += Hsinvp[ci, i, t] * tz[t]
-                out[o + i] = acc
+                    acc -= M[t, j] * w[k, nu + j]
+                tz2[t] = acc
+            congruence(Rinvp[ci], tz2, out[o : o + nd], False, m, X, T)
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -410,9 +410,10 @@ def apply_P(dims, prob, w, out, alpha):
 
 @njit(cache=True, fastmath=FASTMATH)
 def kkt_residual(dims, prob, scal, sol, rhs, e):
-    """``e = rhs - K sol`` for the unregularised KKT matrix ``K``; returns ``max |e|``."""
+    """``e = rhs - K sol`` for the unregularised KKT matrix ``K`` on the stationarity and
+    dynamics rows; returns ``max |e|``."""
     H, nx, nu, nc, npsd, m, nd = dims
-    hnn, hinv, Rp, Rinvp, lamp, Hsp, Hsinvp = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
     nz = nu + nx
     n = (H + 1) * nz
     for i in range(len(e)):
@@ -421,17 +422,11 @@ def kkt_residual(dims, prob, scal, sol, rhs, e):
     apply_At(dims, prob, sol[n:], e[:n], -1.0)
     ez = e[n:]
     apply_A(dims, prob, sol[:n], ez, -1.0)
-    oh = (H + 1) * nx
-    op = oh + 2 * (H + 1) * nc
-    for i in range(2 * (H + 1) * nc):
-        ez[oh + i] += hnn[i] * sol[n + oh + i]
-    for ci in range(H * npsd):
-        o = op + ci * nd
-        for i in range(nd):
-            acc = 0.0
-            for t in range(nd):
-                acc += Hsp[ci, i, t] * sol[n + o + t]
-            ez[o + i] += acc
+    # the cone rows hold exactly: reduced_solve sets z = H_s^(-1) (A w - r_c), and only that
+    # inverse is used (for a PSD block near a rank-deficient optimum H_s and the computed
+    # inverse agree only to cond(H_s) * eps)
+    for i in range((H + 1) * nx, len(ez)):
+        ez[i] = 0.0
     nrm = 0.0
     for i in range(len(e)):
         a = abs(e[i])
