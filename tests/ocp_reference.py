@@ -69,8 +69,9 @@ def kkt_residuals(p: OCPProblem, sol, b: int = 0) -> dict:
     dyn -= p.b[b]
     viol = np.maximum(np.nan_to_num(row - p.hi[b], neginf=0.0), 0).max(initial=0)
     viol = max(viol, np.maximum(np.nan_to_num(p.lo[b] - row, posinf=0.0), 0).max(initial=0))
-    gap_hi = np.where(np.isfinite(p.hi[b]), sol.dual_hi[b] * (p.hi[b] - row), 0.0)
-    gap_lo = np.where(np.isfinite(p.lo[b]), sol.dual_lo[b] * (row - p.lo[b]), 0.0)
+    fin_hi, fin_lo = np.isfinite(p.hi[b]), np.isfinite(p.lo[b])
+    gap_hi = np.where(fin_hi, sol.dual_hi[b] * (np.where(fin_hi, p.hi[b], 0.0) - row), 0.0)
+    gap_lo = np.where(fin_lo, sol.dual_lo[b] * (row - np.where(fin_lo, p.lo[b], 0.0)), 0.0)
     lmi = smat(p.F0[b] + np.einsum("kcti,ki->kct", p.F[b], x[1:]))
     Zm = smat(sol.lmi_dual[b])
     lmi_gap = np.einsum("kcij,kcji->kc", lmi, Zm) if lmi.size else np.zeros(0)

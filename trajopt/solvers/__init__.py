@@ -3,7 +3,11 @@
 
 from __future__ import annotations
 
-from trajopt.solvers.ocp_ipm import (
+from trajopt.solvers._jit import drop_stale_cache
+
+drop_stale_cache()
+
+from trajopt.solvers.ocp_ipm import (  # noqa: E402  (after the cache check)
     OCPProblem,
     OCPSettings,
     OCPSolution,

@@ -158,10 +158,10 @@ class OCPSolution:
     certificate (scaled by ``1 / kappa``) and ``objective`` is NaN; for the other unsolved
     statuses they are the last iterate. Duals follow the Lagrangian ``f + sum y_k'(dynamics
     residual) + dual_hi'(Cx + Du - hi) + dual_lo'(lo - Cx - Du) - <Z_k, LMI_k>``: ``y (B, H+1,
-    nx)`` (``y[:, 0]`` belongs to ``x_0 = x0``, so it is the gradient of the optimal cost with
-    respect to ``x0``), ``dual_hi``, ``dual_lo (B, H+1, nc)`` (zero at infinite bounds) and
-    ``lmi_dual (B, H, ncone, nd)`` in svec form; ``lmi_slack`` is ``svec(LMI_k)`` at the
-    solution.
+    nx)`` (``y[:, 0]`` belongs to ``x_0 = x0``, so ``-y[:, 0]`` is the gradient of the optimal
+    cost with respect to ``x0``), ``dual_hi``, ``dual_lo (B, H+1, nc)`` (zero at infinite
+    bounds) and ``lmi_dual (B, H, ncone, nd)`` in svec form; ``lmi_slack`` is ``svec(LMI_k)``
+    at the solution.
     """
 
     status: tuple[str, ...]
