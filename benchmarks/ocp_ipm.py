@@ -93,17 +93,17 @@ def clarabel_data(p: OCPProblem, b: int):
 
 
 def time_clarabel(p: OCPProblem, count: int) -> dict:
-    """Median setup and solve times of Clarabel on problems ``0..count-1``."""
+    """Median setup and solve CPU times of Clarabel on problems ``0..count-1`` (one thread)."""
     st = clarabel.DefaultSettings()
     st.verbose = False
     setups, solves, iters, objs = [], [], [], []
     for b in range(count):
         P, q, A, bb, cones = clarabel_data(p, b)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         s = clarabel.DefaultSolver(P, q, A, bb, cones, st)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         res = s.solve()
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         setups.append(t1 - t0)
         solves.append(t2 - t1)
         iters.append(res.iterations)
@@ -118,14 +118,19 @@ def time_clarabel(p: OCPProblem, count: int) -> dict:
 
 
 def time_ipm(p: OCPProblem, repeats: int, parallel: bool | None) -> dict:
-    t_all, t_kernel = [], []
+    """Wall and process CPU time of ``solve_ocp`` (the CPU time, summed over threads, is what a
+    loaded machine does not inflate)."""
+    t_all, t_kernel, t_cpu = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         sol = solve_ocp(p, parallel=parallel, check_convexity=False)
+        t_cpu.append(time.process_time() - c0)
         t_all.append(time.perf_counter() - t0)
         t_kernel.append(sol.solve_time)
     return {
         "wall_median_s": float(np.median(t_all)),
+        "cpu_median_s": float(np.median(t_cpu)),
         "kernel_median_s": float(np.median(t_kernel)),
         "iterations_median": float(np.median(sol.iterations)),
         "solved": int(sol.solved.sum()),
@@ -158,7 +163,7 @@ def profile(p: OCPProblem, reps: int = 200) -> dict:
     s[oc : oc + nn] *= act[0]
     z[oc : oc + nn] *= act[0]
     scal = (np.zeros(nn), np.zeros(nn), np.zeros((nnc, m, m)), np.zeros((nnc, m, m)),
-            np.zeros((nnc, m)), np.zeros((nnc, nd, nd)), np.zeros((nnc, nd, nd)))  # fmt: skip
+            np.zeros((nnc, m)), np.zeros((nnc, nd, nx)), np.zeros((nnc, nd, nd)))  # fmt: skip
     work = tuple(np.zeros((m, m)) for _ in range(5))
     fac = (np.zeros((H + 1, nz, nz)), np.zeros((H, nu, nu)), np.zeros((H, nu, nx)),
            np.zeros((H + 1, nx, nx)))  # fmt: skip
@@ -177,10 +182,10 @@ def profile(p: OCPProblem, reps: int = 200) -> dict:
     res = {}
     for name, f in calls.items():
         f()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(reps):
             f()
-        res[name + "_us"] = 1e6 * (time.perf_counter() - t0) / reps
+        res[name + "_cpu_us"] = 1e6 * (time.process_time() - t0) / reps
     t0 = time.perf_counter()
     for _ in range(5):
         ocp_ipm._stage_form(p)
@@ -213,18 +218,18 @@ def main(argv: list[str] | None = None) -> int:
     out = {"nu": args.nu, "nx": 12, "horizon": 10, "nc": 40, "lmi": "1 x (4 x 4)",
            "threads": ocp_ipm.threads(), "load_avg": os.getloadavg(), "warmup_s": warm}  # fmt: skip
     # single problems, one at a time
-    singles = [time_ipm(sub(1), args.repeats, False)["kernel_median_s"]]
+    singles = [time_ipm(sub(1), args.repeats, False)["cpu_median_s"]]
     for b in range(1, min(20, big)):
         q = OCPProblem(**{k: getattr(p, k)[b : b + 1] for k in _FIELDS})
-        singles.append(time_ipm(q, 3, False)["kernel_median_s"])
+        singles.append(time_ipm(q, 3, False)["cpu_median_s"])
     out["single_median_s"] = float(np.median(singles))
     rows = []
     for B in batches:
         r = time_ipm(sub(B), args.repeats if B < 1000 else 3, None)
         r["batch"] = B
         rows.append(r)
-        print(f"ipm     B = {B:5d}: {r['wall_median_s'] * 1e3:9.2f} ms wall "
-              f"({r['kernel_median_s'] * 1e3:9.2f} ms in the solver), "
+        print(f"ipm     B = {B:5d}: {r['wall_median_s'] * 1e3:9.2f} ms wall, "
+              f"{r['cpu_median_s'] * 1e3:9.2f} ms CPU (all threads), "
               f"{r['iterations_median']:.0f} iterations, {r['solved']}/{B} solved")  # fmt: skip
     out["ipm"] = rows
     cl = time_clarabel(p, min(args.clarabel_max, big))
@@ -235,16 +240,17 @@ def main(argv: list[str] | None = None) -> int:
     out["ratio_single_clarabel_over_ipm"] = cl["solve_median_s"] / out["single_median_s"]
     for r in rows:
         r["clarabel_estimate_s"] = r["batch"] * cl["solve_median_s"]
-        r["ratio_clarabel_over_ipm"] = r["clarabel_estimate_s"] / r["wall_median_s"]
+        r["ratio_clarabel_over_ipm_cpu"] = r["clarabel_estimate_s"] / r["cpu_median_s"]
     out["profile"] = profile(sub(1))
-    print(f"single problem: ipm {out['single_median_s'] * 1e3:.2f} ms, Clarabel solve "
+    print(f"single problem (CPU): ipm {out['single_median_s'] * 1e3:.2f} ms, Clarabel solve "
           f"{cl['solve_median_s'] * 1e3:.2f} ms (+ setup {cl['setup_median_s'] * 1e3:.2f} ms), "
           f"{cl['iterations_median']:.0f} iterations; ratio "
           f"{out['ratio_single_clarabel_over_ipm']:.1f}; max objective difference "
           f"{out['objective_rel_diff_max']:.2e} (relative)")  # fmt: skip
     for r in rows:
-        print(f"B = {r['batch']:5d}: Clarabel {r['clarabel_estimate_s'] * 1e3:9.1f} ms "
-              f"(B x median solve), ratio {r['ratio_clarabel_over_ipm']:.1f}")  # fmt: skip
+        ratio = r["ratio_clarabel_over_ipm_cpu"]
+        print(f"B = {r['batch']:5d}: Clarabel {r['clarabel_estimate_s'] * 1e3:9.1f} ms CPU "
+              f"(B x median solve), ratio of CPU times {ratio:.1f}")  # fmt: skip
     print("profile (us per call):", json.dumps(out["profile"], indent=1))
     print(f"machine load average {out['load_avg']}, threads {out['threads']}")
     if args.json:

@@ -20,7 +20,7 @@ FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
 SQRT2 = np.sqrt(2.0)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def svec_to_mat(v, M, m):
     """``M = mat(v)`` (full symmetric ``m x m``)."""
     t = 0
@@ -34,7 +34,7 @@ def svec_to_mat(v, M, m):
             t += 1
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def mat_to_svec(M, v, m):
     """``v = svec(M)`` of the symmetric part of ``M``."""
     t = 0
@@ -47,7 +47,7 @@ def mat_to_svec(M, v, m):
             t += 1
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def cholesky(A, L, m):
     """Lower Cholesky factor ``L`` of ``A`` (``m x m``); False when ``A`` is not positive
     definite."""
@@ -69,7 +69,7 @@ def cholesky(A, L, m):
     return True
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def sym_eig_min(A, W, m):
     """Smallest eigenvalue of the symmetric ``A`` (``m x m``) and the sum of its positive
     eigenvalues, by cyclic Jacobi rotations on the copy ``W``."""
@@ -115,7 +115,7 @@ def sym_eig_min(A, W, m):
     return lmin, pos
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def jacobi_svd(M, U, sig, V, m):
     """``M = U diag(sig) V^T`` by one-sided (Hestenes) Jacobi rotations; ``M`` is overwritten.
 
@@ -164,7 +164,26 @@ def jacobi_svd(M, U, sig, V, m):
             U[k, j] = M[k, j] / nrm if nrm > 0.0 else 0.0
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def congruence_matrix(A, K, m):
+    """``K`` (``nd x nd``) with ``K svec(X) = svec(A X A^T)``: for ``A = R^(-1)`` the matrix of
+    ``W^(-T)`` (and ``K^T`` is ``W^(-1)``)."""
+    col = 0
+    for q in range(m):
+        for p in range(q + 1):
+            row = 0
+            for j in range(m):
+                for i in range(j + 1):
+                    wij = 1.0 if i == j else SQRT2
+                    if p == q:
+                        K[row, col] = wij * A[i, p] * A[j, p]
+                    else:
+                        K[row, col] = wij * (A[i, p] * A[j, q] + A[i, q] * A[j, p]) / SQRT2
+                    row += 1
+            col += 1
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def congruence(Rm, x, y, transpose, m, X, T):
     """``y = svec(Rm^T X Rm)`` (``transpose`` False) or ``svec(Rm X Rm^T)`` with ``X = mat(x)``.
 
@@ -200,10 +219,11 @@ def congruence(Rm, x, y, transpose, m, X, T):
     mat_to_svec(X, y, m)
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def nt_scaling(s, z, R, Rinv, lam, m, W1, W2, W3, W4, W5):
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def nt_scaling(s, z, R, Rinv, lam, K, m, W1, W2, W3, W4, W5):
     """Nesterov-Todd scaling of one cone at ``(s, z)``; False when either is not positive
-    definite. Fills ``R``, ``R^(-1)`` and ``lam``. ``W^T W`` is never formed: near a
+    definite. Fills ``R``, ``R^(-1)``, ``lam`` and ``K``, the matrix of ``W^(-T)``
+    (:func:`congruence_matrix`). ``W^T W`` is never formed: near a
     rank-deficient optimum its condition number is ``1 / mu^2``, and only the congruences with
     ``R^(-1)`` keep the scaled quantities accurate."""
     svec_to_mat(s, W1, m)
@@ -232,10 +252,11 @@ def nt_scaling(s, z, R, Rinv, lam, m, W1, W2, W3, W4, W5):
             for k in range(m):
                 acc += W4[k, i] * W3[j, k]
             Rinv[i, j] = acc / np.sqrt(lam[i])
+    congruence_matrix(Rinv, K, m)
     return True
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def circ(y, z, out, m, Y, Zm, X):
     """Jordan product ``out = svec((Y Z + Z Y) / 2)``."""
     svec_to_mat(y, Y, m)
@@ -249,7 +270,7 @@ def circ(y, z, out, m, Y, Zm, X):
     mat_to_svec(X, out, m)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def lam_inv_circ(lam, d, out, m, X):
     """``out = lam \\ d``: the solution of ``(lam X + X lam) / 2 = mat(d)`` for diagonal
     ``lam``."""
@@ -260,7 +281,7 @@ def lam_inv_circ(lam, d, out, m, X):
     mat_to_svec(X, out, m)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def psd_step(Rm, dx, transpose, lam, amax, m, X, T, Wk, d):
     """Largest ``a <= amax`` keeping ``lam + a Wd`` semidefinite, ``Wd = svec(Rm^T D Rm)`` (or the
     transposed congruence): the step to the boundary of one cone (``d`` is work)."""

@@ -51,13 +51,13 @@ INSUFFICIENT_PROGRESS = 9
 NINFO = 10
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _scale_cones(dims, prob, scal, s, z, work):
     """Nesterov-Todd scalings at ``(s, z)`` (z-space vectors without the equality part offset
     applied: ``s``, ``z`` start at the first nonnegative row)."""
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     W1, W2, W3, W4, W5 = work
     nn = 2 * (H + 1) * nc
     for i in range(nn):
@@ -69,18 +69,19 @@ def _scale_cones(dims, prob, scal, s, z, work):
     for ci in range(H * npsd):
         o = nn + ci * nd
         ok = nt_scaling(
-            s[o : o + nd], z[o : o + nd], Rp[ci], Rinvp[ci], lamp[ci], m, W1, W2, W3, W4, W5
+            s[o : o + nd], z[o : o + nd], Rp[ci], Rinvp[ci], lamp[ci], Kp[ci], m, W1, W2, W3, W4,
+            W5,
         )  # fmt: skip
         if not ok:
             return False
     return True
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _identity_scaling(dims, prob, scal):
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     for i in range(2 * (H + 1) * nc):
         hnn[i] = 1.0 if act[i] else 0.0
         hinv[i] = hnn[i]
@@ -90,9 +91,12 @@ def _identity_scaling(dims, prob, scal):
             for j in range(m):
                 Rp[ci, i, j] = 1.0 if i == j else 0.0
                 Rinvp[ci, i, j] = Rp[ci, i, j]
+        for i in range(nd):
+            for j in range(nd):
+                Kp[ci, i, j] = 1.0 if i == j else 0.0
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _margins(dims, prob, v, work):
     """Smallest and summed positive 'eigenvalues' of the cone part ``v`` (nonnegative rows,
     then PSD blocks)."""
@@ -120,7 +124,7 @@ def _margins(dims, prob, v, work):
     return amin, pos
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _unit_shift(dims, prob, v, alpha):
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
@@ -134,7 +138,7 @@ def _unit_shift(dims, prob, v, alpha):
             v[o + j * (j + 1) // 2 + j] += alpha
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _shift_to_interior(dims, prob, v, degree, work):
     amin, pos = _margins(dims, prob, v, work)
     if degree == 0:
@@ -147,12 +151,12 @@ def _shift_to_interior(dims, prob, v, degree, work):
         _unit_shift(dims, prob, v, target - amin)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _step_length(dims, prob, scal, s, z, ds, dz, amax, work):
     """Largest step ``<= amax`` keeping the cone parts of ``s`` and ``z`` in their cones."""
     H, nx, nu, nc, npsd, m, nd = dims
     act = prob[8]
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     W1, W2, W3, W4, W5 = work
     nn = 2 * (H + 1) * nc
     a = amax
@@ -170,7 +174,7 @@ def _step_length(dims, prob, scal, s, z, ds, dz, amax, work):
     return a
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _dot(a, b):
     acc = 0.0
     for i in range(len(a)):
@@ -178,7 +182,7 @@ def _dot(a, b):
     return acc
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _ninf(a):
     acc = 0.0
     for i in range(len(a)):
@@ -186,27 +190,27 @@ def _ninf(a):
     return acc
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _set(dst, a, x):
     """``dst = a x``."""
     for i in range(len(dst)):
         dst[i] = a * x[i]
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _lin(dst, a, x, b, y):
     """``dst = a x + b y``."""
     for i in range(len(dst)):
         dst[i] = a * x[i] + b * y[i]
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _fill(dst, v):
     for i in range(len(dst)):
         dst[i] = v
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def solve_one(dims, prob, settings, xout, zout, sout, info):
     """Interior-point solve of one problem; the solution (``x = w / tau`` etc., or the
     certificate scaled by ``1 / kappa``) goes to ``xout``, ``zout``, ``sout``, the status and
@@ -222,6 +226,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     scal = (
         np.zeros(2 * (H + 1) * nc), np.zeros(2 * (H + 1) * nc), np.zeros((nnc, m, m)),
         np.zeros((nnc, m, m)), np.zeros((nnc, m)), np.zeros((nnc, nd, nx)),
+        np.zeros((nnc, nd, nd)),
     )  # fmt: skip
     fac = (np.zeros((H + 1, nz, nz)), np.zeros((H, nu, nu)), np.zeros((H, nu, nx)),
            np.zeros((H + 1, nx, nx)))  # fmt: skip
@@ -547,7 +552,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     info[9] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def solve_range(dims, probs, shared, settings, X, Z, S, INFO, start, stop):
     """``solve_one`` for problems ``start..stop-1`` of the batch (releases the GIL, so that
     Python threads can run disjoint ranges in parallel)."""

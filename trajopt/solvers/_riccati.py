@@ -27,24 +27,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from trajopt.solvers._cones import FASTMATH, congruence
+from trajopt.solvers._cones import FASTMATH
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def assemble(dims, prob, scal, fac, eps):
     """Stage Hessians ``H_k = P_k + eps I + A_c,k^T H_s^(-1) A_c,k`` into ``fac[0]``; for a PSD
     cone the term is ``M^T M`` with ``M = W^(-T) G`` (kept in ``scal[5]``), positive
     semidefinite by construction."""
     H, nx, nu, nc, npsd, m, nd = dims
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     Hk = fac[0]
     nz = nu + nx
     noff = (H + 1) * nc
-    col = np.empty(nd)
-    out = np.empty(nd)
-    X = np.empty((m, m))
-    T = np.empty((m, m))
     for k in range(H + 1):
         for i in range(nz):
             for j in range(nz):
@@ -61,16 +57,18 @@ def assemble(dims, prob, scal, fac, eps):
                 for b in range(cnt):
                     Hk[k, ia, cidx[k, r, b]] += va * cval[k, r, b]
         if k >= 1:
-            for c in range(npsd):  # M = W^-T G column by column, H_xx += M^T M
+            for c in range(npsd):  # M = W^-T G, H_xx += M^T M
                 ci = (k - 1) * npsd + c
                 M = Mk[ci]
+                K = Kp[ci]
                 Gc = G[k - 1, c]
-                for j in range(nx):
-                    for t in range(nd):
-                        col[t] = Gc[t, j]
-                    congruence(Rinvp[ci], col, out, True, m, X, T)
-                    for t in range(nd):
-                        M[t, j] = out[t]
+                for t in range(nd):
+                    for j in range(nx):
+                        M[t, j] = 0.0
+                    for r in range(nd):
+                        kr = K[t, r]
+                        for j in range(nx):
+                            M[t, j] += kr * Gc[r, j]
                 for t in range(nd):
                     for i in range(nx):
                         g = M[t, i]
@@ -78,7 +76,7 @@ def assemble(dims, prob, scal, fac, eps):
                             Hk[k, nu + i, nu + j] += g * M[t, j]
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def factor(dims, prob, fac, dyn_eps, dyn_delta):
     """Riccati factorisation of the assembled stage Hessians; returns the number of floored
     pivots, or -1 when a pivot is not finite."""
@@ -171,7 +169,7 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta):
     return nfloor
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def riccati_solve(dims, prob, fac, g, c, w, y):
     """Solve ``H w + A_eq^T y = g``, ``A_eq w = c`` with the factorised stage Hessians.
 
@@ -245,12 +243,12 @@ def riccati_solve(dims, prob, fac, g, c, w, y):
             y[k, i] = -acc
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def reduced_solve(dims, prob, scal, fac, rhs, out):
     """One regularised solve of the KKT system (``rhs``, ``out`` flat: ``[w | z]``)."""
     H, nx, nu, nc, npsd, m, nd = dims
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     nz = nu + nx
     n = (H + 1) * nz
     oh = n + (H + 1) * nx
@@ -272,13 +270,16 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
                 g[k, cidx[k, r, a]] += t * cval[k, r, a]
     tz = np.empty(nd)
     tz2 = np.empty(nd)
-    X = np.empty((m, m))
-    T = np.empty((m, m))
     for k in range(1, H + 1):  # g_x -= G^T H_s^-1 r = M^T (W^-T r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
             o = op + ci * nd
-            congruence(Rinvp[ci], rhs[o : o + nd], tz, True, m, X, T)
+            K = Kp[ci]
+            for t in range(nd):
+                acc = 0.0
+                for r in range(nd):
+                    acc += K[t, r] * rhs[o + r]
+                tz[t] = acc
             M = Mk[ci]
             for t in range(nd):
                 for j in range(nx):
@@ -295,21 +296,28 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
             ih = k * nc + r
             out[oh + ih] = hinv[ih] * (aw - rhs[oh + ih])
             out[ol + ih] = hinv[(H + 1) * nc + ih] * (-aw - rhs[ol + ih])
-    for k in range(1, H + 1):  # z = W^-1 (W^-T (-G x - r)) = W^-1 (-M x - W^-T r)
+    for k in range(1, H + 1):  # z = W^-1 (W^-T (-G x - r)) = K^T (-M x - K r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
             o = op + ci * nd
-            congruence(Rinvp[ci], rhs[o : o + nd], tz, True, m, X, T)
+            K = Kp[ci]
             M = Mk[ci]
             for t in range(nd):
-                acc = -tz[t]
+                acc = 0.0
+                for r in range(nd):
+                    acc -= K[t, r] * rhs[o + r]
                 for j in range(nx):
                     acc -= M[t, j] * w[k, nu + j]
                 tz2[t] = acc
-            congruence(Rinvp[ci], tz2, out[o : o + nd], False, m, X, T)
+            for t in range(nd):
+                out[o + t] = 0.0
+            for r in range(nd):
+                v = tz2[r]
+                for t in range(nd):
+                    out[o + t] += K[r, t] * v
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_A(dims, prob, w, out, alpha):
     """``out[z-part] += alpha * A w`` over all rows (dynamics, nonnegative, PSD); ``w`` flat."""
     H, nx, nu, nc, npsd, m, nd = dims
@@ -352,7 +360,7 @@ def apply_A(dims, prob, w, out, alpha):
                 out[o + t] -= alpha * acc
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_At(dims, prob, z, out, alpha):
     """``out += alpha * A^T z`` (``out`` primal-shaped flat, ``z`` the flat dual vector)."""
     H, nx, nu, nc, npsd, m, nd = dims
@@ -394,7 +402,7 @@ def apply_At(dims, prob, z, out, alpha):
                     O[k, nu + j] -= Gc[t, j] * zt
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_P(dims, prob, w, out, alpha):
     """``out += alpha * P w`` (stage blocks; flat primal vectors)."""
     H, nx, nu, nc, npsd, m, nd = dims
@@ -408,12 +416,12 @@ def apply_P(dims, prob, w, out, alpha):
             out[k * nz + i] += alpha * acc
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def kkt_residual(dims, prob, scal, sol, rhs, e):
     """``e = rhs - K sol`` for the unregularised KKT matrix ``K`` on the stationarity and
     dynamics rows; returns ``max |e|``."""
     H, nx, nu, nc, npsd, m, nd = dims
-    hnn, hinv, Rp, Rinvp, lamp, Mk = scal
+    hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     nz = nu + nx
     n = (H + 1) * nz
     for i in range(len(e)):
@@ -435,7 +443,7 @@ def kkt_residual(dims, prob, scal, sol, rhs, e):
     return nrm
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def kkt_solve(dims, prob, scal, fac, rhs, out, settings):
     """Solve the KKT system with iterative refinement (Clarabel's scheme); False when the
     result is not finite."""

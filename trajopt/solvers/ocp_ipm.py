@@ -110,7 +110,11 @@ def smat(v: Array) -> Array:
 
 @dataclass(frozen=True)
 class OCPSettings:
-    """Solver settings; names and defaults follow Clarabel's ``DefaultSettings``."""
+    """Solver settings; names and defaults follow Clarabel's ``DefaultSettings``, except
+    ``static_regularization_constant`` (Clarabel: 1e-8), which Clarabel's LDL of the indefinite
+    KKT matrix needs and the Riccati recursion, factoring only the positive definite blocks
+    ``R + B^T P B``, does not (tiny pivots are still floored: dynamic regularisation); without
+    it iterative refinement is rarely needed, which halves the time per iteration."""
 
     max_iter: int = 200
     tol_gap_abs: float = 1e-8
@@ -127,7 +131,7 @@ class OCPSettings:
     iterative_refinement_abstol: float = 1e-12
     iterative_refinement_max_iter: int = 10
     iterative_refinement_stop_ratio: float = 5.0
-    static_regularization_constant: float = 1e-8
+    static_regularization_constant: float = 0.0
     static_regularization_proportional: float = float(np.finfo(float).eps ** 2)
     dynamic_regularization_eps: float = 1e-13
     dynamic_regularization_delta: float = 2e-7
@@ -441,6 +445,8 @@ def solve_ocp(
         nthreads = 1
     nthreads = max(1, min(nthreads, nb))
     args = (dims, probs, shared, settings.as_array(), X, Z, S, INFO)
+    if nthreads > 1:
+        _ipm.solve_range(*args, 0, 0)  # compile or load in this thread, not in the workers
     t0 = time.perf_counter()
     if nthreads == 1:
         _ipm.solve_range(*args, 0, nb)
