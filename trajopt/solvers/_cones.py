@@ -290,6 +290,12 @@ def psd_step(Rm, dx, transpose, lam, amax, m, X, T, Wk, d):
     for i in range(m):
         for j in range(m):
             X[i, j] = X[i, j] / np.sqrt(lam[i] * lam[j])
+    for i in range(m):  # the full step when I + amax X is positive definite (no eigenvalues)
+        for j in range(m):
+            T[i, j] = amax * X[i, j]
+        T[i, i] += 1.0
+    if cholesky(T, Wk, m):
+        return amax
     g, _ = sym_eig_min(X, Wk, m)
     if g < 0.0:
         return min(-1.0 / g, amax)

@@ -33,6 +33,7 @@ from trajopt.solvers._riccati import (
     assemble,
     factor,
     kkt_solve,
+    reduced_solve,
 )
 
 UNSOLVED = 0
@@ -279,12 +280,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     shift = np.zeros(mt)
     tmp = np.zeros(nd)
     tmp2 = np.zeros(nd)
-    xi = np.zeros(n)
     adx = np.zeros(mt)
-    xm = np.zeros(n)
-    Px1 = np.zeros(n)
-    Pxm = np.zeros(n)
-    Px2 = np.zeros(n)
     # --- default start (symmetric cones): identity scaling, one or two KKT solves ---
     _identity_scaling(dims, prob, scal)
     assemble(dims, prob, scal, fac, eps_static + settings[16] * max(maxdiag, 1.0))
@@ -454,22 +450,25 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
                     congruence(R, tmp, dsc[o : o + nd], True, m, work[0], work[1])
                 _set(rhs[:n], 1.0 - sigma, rx)
                 _lin(rhs[n:], 1.0, dsc, sigma - 1.0, rz)
-            ok = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
+            if phase == 0:  # the predictor only sets sigma and the correction: no refinement
+                reduced_solve(dims, prob, scal, fac, rhs, sol1)
+                for i in range(n + mt):
+                    if not np.isfinite(sol1[i]):
+                        ok = False
+            else:
+                ok = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
             if not ok:
                 break
-            # tau direction (Clarabel's closed form)
-            _set(xi, ti, x)
-            _fill(Px1, 0.0)
-            apply_P(dims, prob, sol1[:n], Px1, 1.0)
-            num = rhs_tau - rhs_kap / tau + _dot(q, sol1[:n]) + _dot(bvec, sol1[n:])
-            num += 2.0 * _dot(xi, Px1)
+            # tau direction, Clarabel's closed form with xi = x / tau and P xi = Px / tau:
+            # num = rhs_tau - rhs_kap / tau + q'x1 + b'z1 + 2 xi'P x1,
+            # den = kap / tau - q'x2 - b'z2 + (xi - x2)'P(xi - x2) - x2'P x2
+            #     = kap / tau - q'x2 - b'z2 + xi'P xi - 2 xi'P x2
+            x1 = sol1[:n]
             x2 = sol2[:n]
-            _lin(xm, 1.0, xi, -1.0, x2)
-            _fill(Pxm, 0.0)
-            apply_P(dims, prob, xm, Pxm, 1.0)
-            _fill(Px2, 0.0)
-            apply_P(dims, prob, x2, Px2, 1.0)
-            den = kap / tau - _dot(q, x2) - _dot(bvec, sol2[n:]) + _dot(xm, Pxm) - _dot(x2, Px2)
+            num = rhs_tau - rhs_kap / tau + _dot(q, x1) + _dot(bvec, sol1[n:])
+            num += 2.0 * ti * _dot(Px, x1)
+            den = kap / tau - _dot(q, x2) - _dot(bvec, sol2[n:])
+            den += xPx * ti * ti - 2.0 * ti * _dot(Px, x2)
             dtau = num / den
             if not np.isfinite(dtau):
                 ok = False

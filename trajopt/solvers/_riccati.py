@@ -72,8 +72,11 @@ def assemble(dims, prob, scal, fac, eps):
                 for t in range(nd):
                     for i in range(nx):
                         g = M[t, i]
-                        for j in range(nx):
+                        for j in range(i + 1):
                             Hk[k, nu + i, nu + j] += g * M[t, j]
+                for i in range(nx):
+                    for j in range(i + 1, nx):
+                        Hk[k, nu + i, nu + j] = Hk[k, nu + j, nu + i]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -117,16 +120,16 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta):
         for i in range(nx):
             for j in range(nx):
                 Pn[i, j] = Hk[k, nu + i, nu + j]
-        for l in range(nx):
+        for l in range(nx):  # lower triangles of Re and of A^T P A only
             for i in range(nu):
                 bli = B[l, i]
-                for j in range(nu):
+                for j in range(i + 1):
                     L[i, j] += bli * PB[l, j]
                 for j in range(nx):
                     Se[i, j] += bli * PA[l, j]
             for i in range(nx):
                 ali = A[l, i]
-                for j in range(nx):
+                for j in range(i + 1):
                     Pn[i, j] += ali * PA[l, j]
         # Cholesky Re = L L^T in place (lower), then Se <- L^-1 Se, Pn -= Se^T Se
         for j in range(nu):
@@ -159,13 +162,11 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta):
         for l in range(nu):
             for i in range(nx):
                 sli = Se[l, i]
-                for j in range(nx):
+                for j in range(i + 1):
                     Pn[i, j] -= sli * Se[l, j]
-        for i in range(nx):  # keep P symmetric
+        for i in range(nx):  # mirror the lower triangle: P stays exactly symmetric
             for j in range(i + 1, nx):
-                v = 0.5 * (Pn[i, j] + Pn[j, i])
-                Pn[i, j] = v
-                Pn[j, i] = v
+                Pn[i, j] = Pn[j, i]
     return nfloor
 
 
@@ -181,6 +182,7 @@ def riccati_solve(dims, prob, fac, g, c, w, y):
     p = np.empty((H + 1, nx))
     gt = np.empty((H, nu))
     v = np.empty(nx)
+    ut = np.empty(nu)
     for i in range(nx):
         p[H, i] = -g[H, nu + i]
     for k in range(H - 1, -1, -1):
@@ -194,20 +196,25 @@ def riccati_solve(dims, prob, fac, g, c, w, y):
             v[i] = acc
         L = Lk[k]
         Se = Sek[k]
-        for i in range(nu):  # ge_u = -g_u + B^T v, then L^-1
-            acc = -g[k, i]
-            for l in range(nx):
-                acc += B[l, i] * v[l]
+        for i in range(nu):  # ge_u = -g_u + B^T v
+            gt[k, i] = -g[k, i]
+        for i in range(nx):  # p_k = -g_x + A^T v (then - Se^T gt)
+            p[k, i] = -g[k, nu + i]
+        for l in range(nx):
+            vl = v[l]
+            for i in range(nu):
+                gt[k, i] += B[l, i] * vl
+            for i in range(nx):
+                p[k, i] += A[l, i] * vl
+        for i in range(nu):  # gt <- L^-1 gt
+            acc = gt[k, i]
             for t in range(i):
                 acc -= L[i, t] * gt[k, t]
             gt[k, i] = acc / L[i, i]
-        for i in range(nx):  # p_k = -g_x + A^T v - Se^T gt
-            acc = -g[k, nu + i]
-            for l in range(nx):
-                acc += A[l, i] * v[l]
-            for t in range(nu):
-                acc -= Se[t, i] * gt[k, t]
-            p[k, i] = acc
+        for t in range(nu):
+            gtt = gt[k, t]
+            for i in range(nx):
+                p[k, i] -= Se[t, i] * gtt
     for i in range(nx):
         w[0, nu + i] = c[0, i]
     for i in range(nu):
@@ -217,16 +224,18 @@ def riccati_solve(dims, prob, fac, g, c, w, y):
         Se = Sek[k]
         A = Ad[k]
         B = Bd[k]
-        for i in range(nu):  # u = -L^-T (Se x + gt)
+        for i in range(nu):  # u' = L^-T (Se x + gt), u = -u' (column-oriented back substitution)
             acc = gt[k, i]
             for j in range(nx):
                 acc += Se[i, j] * w[k, nu + j]
-            gt[k, i] = acc
+            ut[i] = acc
         for i in range(nu - 1, -1, -1):
-            acc = gt[k, i]
-            for t in range(i + 1, nu):
-                acc += L[t, i] * w[k, t]  # w_t = -u'_t of L^T u' = gt
-            w[k, i] = -acc / L[i, i]
+            ui = ut[i] / L[i, i]
+            ut[i] = ui
+            for t in range(i):
+                ut[t] -= L[i, t] * ui
+        for i in range(nu):
+            w[k, i] = -ut[i]
         for i in range(nx):
             acc = c[k + 1, i]
             for j in range(nx):

@@ -365,13 +365,12 @@ def _stage_form(p: OCPProblem):
     pattern = (CD != 0.0).any(axis=0)  # (H+1, nc, nz), union over the batch
     ccnt = pattern.sum(axis=-1).astype(np.int64)
     kmax = max(int(ccnt.max(initial=0)), 1)
-    cidx = np.zeros((H + 1, nc, kmax), dtype=np.int64)
-    cval = np.zeros((nb, H + 1, nc, kmax))
-    for k in range(H + 1):
-        for r in range(nc):
-            cols = np.flatnonzero(pattern[k, r])
-            cidx[k, r, : len(cols)] = cols
-            cval[:, k, r, : len(cols)] = CD[:, k, r, cols]
+    order = np.argsort(~pattern, axis=-1, kind="stable")[..., :kmax]  # nonzero columns first
+    used = np.arange(kmax) < ccnt[..., None]
+    cidx = np.ascontiguousarray(np.where(used, order, 0), dtype=np.int64)
+    cval = np.where(
+        used, np.take_along_axis(CD, np.broadcast_to(cidx, (nb,) + cidx.shape), -1), 0.0
+    )
     # a row whose coefficients are all zero is a constant: 0 <= hi and lo <= 0 must hold
     empty = ccnt == 0
     for name, bad in (("hi", act_hi & empty[None] & (p.hi < 0)),
