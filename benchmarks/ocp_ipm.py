@@ -96,7 +96,7 @@ def time_clarabel(p: OCPProblem, count: int) -> dict:
     """Median setup and solve CPU times of Clarabel on problems ``0..count-1`` (one thread)."""
     st = clarabel.DefaultSettings()
     st.verbose = False
-    setups, solves, iters, objs = [], [], [], []
+    setups, solves, iters, objs, status = [], [], [], [], []
     for b in range(count):
         P, q, A, bb, cones = clarabel_data(p, b)
         t0 = time.process_time()
@@ -108,12 +108,14 @@ def time_clarabel(p: OCPProblem, count: int) -> dict:
         solves.append(t2 - t1)
         iters.append(res.iterations)
         objs.append(res.obj_val)
+        status.append(str(res.status))
     return {
         "setup_median_s": float(np.median(setups)),
         "solve_median_s": float(np.median(solves)),
         "iterations_median": float(np.median(iters)),
         "objective": objs,
-        "status": str(res.status),
+        "status": status,
+        "status_counts": {w: status.count(w) for w in sorted(set(status))},
     }
 
 
@@ -233,10 +235,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['iterations_median']:.0f} iterations, {r['solved']}/{B} solved")  # fmt: skip
     out["ipm"] = rows
     cl = time_clarabel(p, min(args.clarabel_max, big))
-    out["clarabel"] = {k: v for k, v in cl.items() if k != "objective"}
+    out["clarabel"] = {k: v for k, v in cl.items() if k not in ("objective", "status")}
     ipm_obj = np.array(rows[-1]["objective"][: len(cl["objective"])])
     rel = np.abs(ipm_obj - np.array(cl["objective"])) / np.maximum(1, np.abs(cl["objective"]))
-    out["objective_rel_diff_max"] = float(rel.max())
+    full = np.array([st == "Solved" for st in cl["status"]])
+    # where Clarabel ends AlmostSolved its objective is the less accurate one
+    out["objective_rel_diff_max_clarabel_solved"] = float(rel[full].max(initial=0.0))
+    out["objective_rel_diff_max_clarabel_almost"] = float(rel[~full].max(initial=0.0))
     out["ratio_single_clarabel_over_ipm"] = cl["solve_median_s"] / out["single_median_s"]
     for r in rows:
         r["clarabel_estimate_s"] = r["batch"] * cl["solve_median_s"]
@@ -245,8 +250,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"single problem (CPU): ipm {out['single_median_s'] * 1e3:.2f} ms, Clarabel solve "
           f"{cl['solve_median_s'] * 1e3:.2f} ms (+ setup {cl['setup_median_s'] * 1e3:.2f} ms), "
           f"{cl['iterations_median']:.0f} iterations; ratio "
-          f"{out['ratio_single_clarabel_over_ipm']:.1f}; max objective difference "
-          f"{out['objective_rel_diff_max']:.2e} (relative)")  # fmt: skip
+          f"{out['ratio_single_clarabel_over_ipm']:.1f}; Clarabel statuses "
+          f"{cl['status_counts']}; max relative objective difference "
+          f"{out['objective_rel_diff_max_clarabel_solved']:.2e} where Clarabel solved, "
+          f"{out['objective_rel_diff_max_clarabel_almost']:.2e} where AlmostSolved")  # fmt: skip
     for r in rows:
         ratio = r["ratio_clarabel_over_ipm_cpu"]
         print(f"B = {r['batch']:5d}: Clarabel {r['clarabel_estimate_s'] * 1e3:9.1f} ms CPU "
