@@ -37,8 +37,9 @@ def _assert_kkt(p, sol, b, tol=1e-6):
         {"horizon": 4, "nx": 5, "nu": 4, "nc": 8, "ncone": 1, "m": 4, "seed": 1},
         {"horizon": 3, "nx": 4, "nu": 3, "nc": 6, "ncone": 2, "m": 3, "seed": 2},
         {"horizon": 3, "nx": 3, "nu": 2, "nc": 5, "ncone": 0, "m": 4, "seed": 3},
+        {"horizon": 2, "nx": 4, "nu": 3, "nc": 3, "ncone": 1, "m": 6, "seed": 4},
     ],
-    ids=["one-4x4-lmi", "two-3x3-lmis", "qp-only"],
+    ids=["one-4x4-lmi", "two-3x3-lmis", "qp-only", "one-6x6-lmi"],
 )
 def test_matches_clarabel_on_random_feasible_instances(dims):
     p, _, _ = random_ocp(batch=2, **dims)
@@ -152,6 +153,23 @@ def test_unconstrained_instance_matches_a_dense_kkt_solve():
         assert sol.status[0] == "solved"
         assert np.abs(sol.x[0] - xs).max() < 1e-6 and np.abs(sol.u[0] - us).max() < 1e-6
         assert np.abs(sol.dual_hi).max() < 1e-6 and np.abs(sol.dual_lo).max() < 1e-6
+
+
+def test_equality_row_as_equal_bounds_matches_clarabel():
+    """lo == hi on a row: two opposite inequalities with an empty interior."""
+    p, xbar, ubar = random_ocp(batch=1, horizon=3, nx=3, nu=3, nc=4, seed=23)
+    f = _fields(p)
+    lo, hi = p.lo.copy(), p.hi.copy()
+    row = p.C[0, 2, 1] @ xbar[0, 2] + p.D[0, 2, 1] @ ubar[0, 2]
+    lo[0, 2, 1] = hi[0, 2, 1] = row
+    q = OCPProblem(**{**f, "lo": lo, "hi": hi})
+    sol = solve_ocp(q)
+    ref = cvxpy_solve(q, 0)
+    assert sol.status[0] == "solved" and ref["status"] == "optimal"
+    assert abs(sol.objective[0] - ref["objective"]) <= 1e-7 * max(1.0, abs(ref["objective"]))
+    val = p.C[0, 2, 1] @ sol.x[0, 2] + p.D[0, 2, 1] @ sol.u[0, 2]
+    assert abs(val - row) < 1e-7
+    _assert_kkt(q, sol, 0, tol=1e-5)
 
 
 def _infeasible(p: OCPProblem, b: int) -> dict:
