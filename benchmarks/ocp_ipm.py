@@ -126,7 +126,7 @@ def time_ipm(p: OCPProblem, repeats: int, parallel: bool | None) -> dict:
     for _ in range(repeats):
         t0 = time.perf_counter()
         c0 = time.process_time()
-        sol = solve_ocp(p, parallel=parallel, check_convexity=False)
+        sol = solve_ocp(p, parallel=parallel)
         t_cpu.append(time.process_time() - c0)
         t_all.append(time.perf_counter() - t0)
         t_kernel.append(sol.solve_time)
@@ -188,13 +188,10 @@ def profile(p: OCPProblem, reps: int = 200) -> dict:
         for _ in range(reps):
             f()
         res[name + "_cpu_us"] = 1e6 * (time.process_time() - t0) / reps
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(5):
         ocp_ipm._stage_form(p)
-    res["stage_form_python_s"] = (time.perf_counter() - t0) / 5
-    t0 = time.perf_counter()
-    ocp_ipm._check_convex(probs[0])
-    res["convexity_check_python_s"] = time.perf_counter() - t0
+    res["stage_form_python_cpu_s"] = (time.process_time() - t0) / 5
     return res
 
 

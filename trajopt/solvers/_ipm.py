@@ -19,6 +19,7 @@ from numba import njit
 
 from trajopt.solvers._cones import (
     FASTMATH,
+    cholesky,
     circ,
     congruence,
     lam_inv_circ,
@@ -46,9 +47,10 @@ ALMOST_DUAL_INFEASIBLE = 6
 MAX_ITERATIONS = 7
 NUMERICAL_ERROR = 8
 INSUFFICIENT_PROGRESS = 9
+NONCONVEX = 10
 
 #: per-problem info row: status, iterations, objective, res_primal, res_dual, gap_abs, gap_rel,
-#: ktratio, mu, refinement floor count
+#: ktratio, mu, the first stage whose cost Hessian is not positive semidefinite (or -1)
 NINFO = 10
 
 
@@ -212,12 +214,41 @@ def _fill(dst, v):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _nonconvex_stage(dims, Pst):
+    """First stage whose cost Hessian is not positive semidefinite (-1 if none): a Cholesky of
+    the block scaled to unit size and shifted by ``1e-10 I``."""
+    H, nx, nu, nc, npsd, m, nd = dims
+    nz = nu + nx
+    M = np.empty((nz, nz))
+    L = np.empty((nz, nz))
+    for k in range(H + 1):
+        sc = 1.0
+        for i in range(nz):
+            for j in range(nz):
+                sc = max(sc, 1.0 + abs(Pst[k, i, j]))
+        for i in range(nz):
+            for j in range(nz):
+                M[i, j] = Pst[k, i, j] / sc
+            M[i, i] += 1e-10
+        if not cholesky(M, L, nz):
+            return k
+    return -1
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def solve_one(dims, prob, settings, xout, zout, sout, info):
     """Interior-point solve of one problem; the solution (``x = w / tau`` etc., or the
     certificate scaled by ``1 / kappa``) goes to ``xout``, ``zout``, ``sout``, the status and
     measures to ``info``."""
     H, nx, nu, nc, npsd, m, nd = dims
     Pst, qst = prob[0], prob[1]
+    info[9] = -1.0
+    if settings[23] != 0.0:
+        bad = _nonconvex_stage(dims, Pst)
+        if bad >= 0:
+            info[0] = NONCONVEX
+            info[9] = bad
+            return
     bvec = prob[7]
     nz = nu + nx
     n = (H + 1) * nz
@@ -548,7 +579,6 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     info[6] = gap_r
     info[7] = kt
     info[8] = mu
-    info[9] = 0.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -63,6 +63,7 @@ STATUS = (
     "max_iterations",
     "numerical_error",
     "insufficient_progress",
+    "nonconvex",
 )
 #: Batches at least this large run in parallel threads (smaller ones do not gain from them).
 PARALLEL_MIN_BATCH = 8
@@ -353,24 +354,31 @@ def _stage_form(p: OCPProblem):
     Pst[:, :H, :nu, nu:] = p.S
     Pst[:, :H, nu:, :nu] = np.swapaxes(p.S, -1, -2)
     Pst[:, :, nu:, nu:] = p.Q
-    Pst = 0.5 * (Pst + np.swapaxes(Pst, -1, -2))
+    Pst[:, :H, :nu, :nu] += np.swapaxes(p.R, -1, -2)  # symmetric parts of R and Q
+    Pst[:, :H, :nu, :nu] *= 0.5
+    Pst[:, :, nu:, nu:] += np.swapaxes(p.Q, -1, -2)
+    Pst[:, :, nu:, nu:] *= 0.5
     qst = np.zeros((nb, H + 1, nz))
     qst[:, :H, :nu] = p.r
     qst[:, :, nu:] = p.q
-    CD = np.zeros((nb, H + 1, nc, nz))
-    CD[:, :H, :, :nu] = p.D
-    CD[:, :, :, nu:] = p.C
-    act_hi = np.isfinite(p.hi)
-    act_lo = np.isfinite(p.lo)
-    pattern = (CD != 0.0).any(axis=0)  # (H+1, nc, nz), union over the batch
+    # sparsity of the rows [D_k C_k] (union over the batch), without concatenating C and D
+    pattern = np.zeros((H + 1, nc, nz), dtype=bool)
+    pattern[:H, :, :nu] = (p.D != 0.0).any(axis=0)
+    pattern[:, :, nu:] = (p.C != 0.0).any(axis=0)
     ccnt = pattern.sum(axis=-1).astype(np.int64)
     kmax = max(int(ccnt.max(initial=0)), 1)
     order = np.argsort(~pattern, axis=-1, kind="stable")[..., :kmax]  # nonzero columns first
     used = np.arange(kmax) < ccnt[..., None]
     cidx = np.ascontiguousarray(np.where(used, order, 0), dtype=np.int64)
-    cval = np.where(
-        used, np.take_along_axis(CD, np.broadcast_to(cidx, (nb,) + cidx.shape), -1), 0.0
-    )
+    cval = np.zeros((nb, H + 1, nc, kmax))
+    inx = cidx >= nu
+    xi = np.broadcast_to(np.where(inx, cidx - nu, 0), (nb,) + cidx.shape)
+    cval += np.where(used & inx, np.take_along_axis(p.C, xi, -1), 0.0)
+    if H > 0 and nu > 0:
+        ui = np.broadcast_to(np.where(inx[:H], 0, cidx[:H]), (nb,) + cidx[:H].shape)
+        cval[:, :H] += np.where(used[:H] & ~inx[:H], np.take_along_axis(p.D, ui, -1), 0.0)
+    act_hi = np.isfinite(p.hi)
+    act_lo = np.isfinite(p.lo)
     # a row whose coefficients are all zero is a constant: 0 <= hi and lo <= 0 must hold
     empty = ccnt == 0
     for name, bad in (("hi", act_hi & empty[None] & (p.hi < 0)),
@@ -397,21 +405,6 @@ def _stage_form(p: OCPProblem):
     return dims, probs, (cidx, ccnt)
 
 
-def _check_convex(Pst: Array) -> None:
-    """Each stage cost Hessian must be positive semidefinite (up to rounding)."""
-    nb, K, nz, _ = Pst.shape
-    scale = np.abs(Pst).max(axis=(-1, -2), keepdims=True) + 1.0
-    lam = np.linalg.eigvalsh(Pst / scale)
-    bad = lam[..., 0] < -1e-10
-    if bad.any():
-        i = _first_bad(bad)
-        ev = lam[i][0] * scale[i][0, 0]
-        raise InputError(
-            f"stage {i[1]} of problem {i[0]}: the cost Hessian [[R, S], [S', Q]] is not "
-            f"positive semidefinite (eigenvalue {ev:.3g})"
-        )
-
-
 def solve_ocp(
     problem: OCPProblem,
     settings: OCPSettings | None = None,
@@ -423,13 +416,12 @@ def solve_ocp(
     ``parallel=None`` runs batches of at least :data:`PARALLEL_MIN_BATCH` problems on
     :func:`threads` threads (the compiled solver releases the GIL), ``True`` always, ``False``
     never. ``check_convexity`` tests every
-    stage cost Hessian for positive semidefiniteness (an eigenvalue computation per stage; turn
-    it off for repeated solves of data known to be convex).
+    stage cost Hessian for positive semidefiniteness inside the compiled solve (a Cholesky of
+    each block, scaled and shifted by ``1e-10 I``; about a tenth of one iteration) and raises
+    :class:`~trajopt.errors.InputError` naming the first failing problem and stage.
     """
     settings = OCPSettings() if settings is None else settings
     dims, probs, shared = _stage_form(problem)
-    if check_convexity:
-        _check_convex(probs[0])
     H, nx, nu, nc, ncone, m, nd = dims
     nb = problem.x0.shape[0]
     n = (H + 1) * (nu + nx)
@@ -443,7 +435,8 @@ def solve_ocp(
     if parallel is None and nb < PARALLEL_MIN_BATCH:
         nthreads = 1
     nthreads = max(1, min(nthreads, nb))
-    args = (dims, probs, shared, settings.as_array(), X, Z, S, INFO)
+    sets = np.append(settings.as_array(), 1.0 if check_convexity else 0.0)
+    args = (dims, probs, shared, sets, X, Z, S, INFO)
     if nthreads > 1:
         _ipm.solve_range(*args, 0, 0)  # compile or load in this thread, not in the workers
     t0 = time.perf_counter()
@@ -457,6 +450,13 @@ def solve_ocp(
             for j in jobs:
                 j.result()
     elapsed = time.perf_counter() - t0
+    bad = np.flatnonzero(INFO[:, 0] == STATUS.index("nonconvex"))
+    if bad.size:
+        b = int(bad[0])
+        raise InputError(
+            f"stage {int(INFO[b, 9])} of problem {b}: the cost Hessian [[R, S], [S', Q]] is not "
+            "positive semidefinite"
+        )
     w = X.reshape(nb, H + 1, nu + nx)
     nnr = (H + 1) * nc
     return OCPSolution(
