@@ -80,7 +80,7 @@ def _fields(p: OCPProblem) -> dict:
 
 def _lift():
     """``svec(L(X)) = c0 + G vec(X)``, the conv(SO(3)) lift (the MPC's LMI)."""
-    from trajopt.controllers.fast import lift_rows
+    from trajopt.controllers.convex.clarabel_backend import lift_rows
 
     G, c0 = lift_rows()
     return G, c0
@@ -251,7 +251,7 @@ def test_iteration_limit_is_not_solved():
 
 
 def test_svec_is_clarabels_triangle():
-    from trajopt.controllers.fast import svec_weights
+    from trajopt.controllers.convex.clarabel_backend import svec_weights
 
     rng = np.random.default_rng(0)
     X, Y = (rng.standard_normal((2, 4, 4)) for _ in range(2))
