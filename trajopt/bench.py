@@ -207,8 +207,9 @@ def kkt_work(
 ) -> dict[str, Any]:
     """What the factorisations of one MPC step cost, counted and priced (not a bound).
 
-    ``program`` is a :class:`~trajopt.controllers.convex.clarabel_backend.ClarabelBackend`, ``iterations`` the median
-    Clarabel iteration count of its steps; Clarabel factorises its KKT system once before the
+    ``program`` is a direct Clarabel backend
+    (:class:`~trajopt.controllers.convex.clarabel_backend.ClarabelBackend`), ``iterations`` the
+    median Clarabel iteration count of its steps; Clarabel factorises its KKT system once before the
     first iteration and once per iteration, so a step does ``iterations + 1`` factorisations.
     Returned (besides :func:`factor_statistics`): ``step_factor_qdldl_s``, those factorisations
     at the ``qdldl`` package's measured refactorisation time (an estimate of Clarabel's share: its
