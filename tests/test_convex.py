@@ -253,6 +253,20 @@ def test_feasible_from_hard_states_fast():
         assert set(tr.status) == {"optimal"}, (sc.name, set(tr.status))
 
 
+def _assert_radii_kept(tr, c: ConvexMPC) -> None:
+    """Every step keeps each guarded pair at least its radius (at the state the plan was made)
+    apart, less the first stage's slack of the exact penalty."""
+    hp = c.horizon_problem
+    pairs = hp.pairs
+    for k in range(tr.n_steps):
+        r = hp.radii(tr.positions[k])
+        d = np.linalg.norm(
+            tr.positions[k + 1][pairs[:, 0]] - tr.positions[k + 1][pairs[:, 1]], axis=-1
+        )
+        slack = tr.info[k].get("separation_slack", 0.0)
+        assert np.all(d >= (r - slack) * (1 - 1e-6)), (k, (d - r).min(), slack)
+
+
 @pytest.mark.slow
 def test_feasible_and_safe_from_20_random_states():
     """Full runs from 20 random states (a third near pi): always optimal, never too close."""
@@ -260,17 +274,25 @@ def test_feasible_and_safe_from_20_random_states():
         c = ConvexMPC(horizon=3)
         tr = simulate(sc, c, steps=300, stop_tol=1e-9)
         assert set(tr.status) == {"optimal"}, (sc.name, set(tr.status))
-        d = _pair_distances(tr.positions)
-        assert d.min() >= 0.95 * c.safety * d[0].min(), sc.name
+        _assert_radii_kept(tr, c)
+        assert max(i["separation_slack"] for i in tr.info) < 1e-6, sc.name
 
 
-def test_no_pair_comes_closer_than_the_safety_distance():
-    """Stated fraction: every pair stays >= 0.95 * safety * (smallest initial pair distance)."""
+def test_no_pair_comes_closer_than_its_radius():
+    """Every pair keeps its radius of (H) at every step, with zero slack here: the price of the
+    exact penalty exceeds the rows' multipliers on this run."""
     sc = S.paper_rigid(0)  # its unconstrained plan drove agents 1 and 2 to 0.007 apart
     c = ConvexMPC(horizon=10)
     tr = simulate(sc, c, steps=40)
-    d = _pair_distances(tr.positions)
-    assert d.min() >= 0.95 * c.safety * d[0].min()
+    _assert_radii_kept(tr, c)
+    assert max(i["separation_slack"] for i in tr.info) < 1e-7
+    # the rows are active: some pair comes to its radius
+    hp = c.horizon_problem
+    closest = min(
+        (_pair_distances(tr.positions[k + 1]) / hp.radii(tr.positions[k])).min()
+        for k in range(tr.n_steps)
+    )
+    assert closest < 1 + 1e-3
 
 
 def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):

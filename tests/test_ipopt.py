@@ -6,8 +6,8 @@ derivatives at zero, central finite differences, and numpy rollouts of the exact
 objective.
 
 Measured on paper_rigid() (2-core machine, shared load), default options (multiple shooting,
-warm start, min_separation 0.1): H = 5 reaches a bearing error of 1e-6 in 52-53 steps, every step
-"optimal"; the budget below is 1.5x that.
+warm start, the shared separation rule of trajopt.controllers.horizon): H = 5 reaches a bearing
+error of 1e-6 in 56 steps, every step "optimal"; the budget below is about 1.5x that.
 """
 
 from __future__ import annotations
@@ -200,8 +200,7 @@ def test_bounds_and_separation_respected_and_active(scenario):
     assert np.sum(np.abs(plan.omega) > s.omega_max - 1e-6) > 0
     pairs = guarded_pairs(s.n, s.edges)
     assert len(pairs) == s.n * (s.n - 1) // 2  # every pair of a 7-agent team
-    _, d0 = relative_directions(s.positions, pairs)
-    r = np.minimum(c.min_separation * d0.min(), d0)
+    r = c.horizon_problem.radii(s.positions)  # the rule itself: tests/test_horizon.py
     for k in range(1, 4):
         _, d = relative_directions(plan.positions[k], pairs)
         assert np.all(d >= r * (1 - 1e-6))
@@ -231,13 +230,13 @@ def test_unmeasured_pair_is_kept_apart():
     lo, _ = prob.constraint_bounds()
     assert np.all(lo.reshape(2, -1)[:, 60:] == 0)  # separation rows: d^2 - r^2 >= 0
     col = {tuple(q): t for t, q in enumerate(guarded_pairs(5, s.edges).tolist())}[(0, 1)]
-    r01 = min(c._radius, float(np.linalg.norm(P[0] - P[1])))
+    r01 = c.horizon_problem.radii(P)[col]
     assert r01 > 0.1
     assert gv[0, col] == pytest.approx(-(r01**2), rel=1e-12)  # the (0, 1) row is violated
     tr = simulate(s, c, steps=10)
-    r = c.min_separation * relative_directions(s.positions, guarded_pairs(5, s.edges))[1].min()
     d01 = np.linalg.norm(tr.positions[:, 0] - tr.positions[:, 1], axis=1)
-    assert d01.min() >= r * (1 - 1e-6)
+    r = [c.horizon_problem.radii(P)[col] for P in tr.positions[:-1]]
+    assert np.all(d01[1:] >= np.array(r) * (1 - 1e-6))
 
 
 def test_multi_start_no_worse_than_single_start(scenario):
@@ -265,9 +264,11 @@ def test_multi_start_no_worse_than_single_start(scenario):
 
 def test_multi_start_keeps_the_best_start_in_closed_loop(scenario):
     # measured: at step 12 of this run a random start finds a lower local minimum (7.2446
-    # against 7.2502 from the warm start); before that the starts agree
+    # against 7.2502 from the warm start); before that the starts agree. (The transit radius
+    # 0.1 d0 of this run is not the default; with the default no start finds a lower minimum
+    # within 16 steps, which would leave the test nothing to check.)
     s = scenario
-    c = IpoptMPC(horizon=5, starts=3, seed=0)
+    c = IpoptMPC(horizon=5, starts=3, seed=0, min_separation=0.1)
     tr = simulate(s, c, steps=14)
     assert set(tr.status) == {"optimal"}
     switched = 0
@@ -276,7 +277,7 @@ def test_multi_start_keeps_the_best_start_in_closed_loop(scenario):
         ok = [x for x, st in zip(f, info["start_statuses"], strict=True) if st == "Solve_Succeeded"]
         assert info["objective"] == f[info["best_start"]]
         assert info["objective"] <= min(ok) + 1e-9 * (1 + abs(min(ok)))
-        switched += info["best_start"] != 0
+        switched += info["best_start"] != 0 and f[0] - info["objective"] > 1e-3
     assert switched >= 1
 
 
@@ -338,12 +339,12 @@ def test_closed_loop_h5_converges_all_optimal(scenario):
     assert tr.steps_to(1e-6) <= STEP_BUDGET_H5
     assert tr.failures == 0 and set(tr.status) == {"optimal"}
     assert all(i["warm_started"] for i in tr.info[1:])
-    # separation held: no pair closer than the constraint radius
-    pairs = guarded_pairs(s.n, s.edges)
-    _, d0 = relative_directions(s.positions, pairs)
-    dmin = min(relative_directions(P, pairs)[1].min() for P in tr.positions)
+    # separation held: no pair closer than its radius at the state the plan was made
     # (an interior-point solve meets the inequality to its tolerance, not exactly)
-    assert dmin >= c.min_separation * d0.min() * (1 - 1e-6)
+    hp = c.horizon_problem
+    for k in range(tr.n_steps):
+        d = relative_directions(tr.positions[k + 1], hp.pairs)[1]
+        assert np.all(d >= hp.radii(tr.positions[k]) * (1 - 1e-6)), k
 
 
 def test_build_is_cached_not_rebuilt(scenario):

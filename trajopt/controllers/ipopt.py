@@ -37,19 +37,20 @@ Numerics
 * Multi-start (``starts > 1``): extra initial guesses with inputs uniform in the box (rng from
   ``seed``), the best successful objective wins.
 
-Separation (a deviation from the bare problem)
-----------------------------------------------
+Separation
+----------
 The bare problem above is ill-posed near collisions: the bearing of an edge flips sign when one
 agent passes through the other, so a plan that drives two agents through (or onto) each other
 turns a bearing by pi at almost no energy, and IPOPT follows it into the singularity of
-``d / |d|``. By default every guarded pair (:func:`trajopt.formation.guarded_pairs`, the rule
-ConvexMPC uses) therefore keeps, at every stage,
+``d / |d|``. So (H) keeps every guarded pair apart (:class:`trajopt.controllers.horizon.
+HorizonProblem`, the same pairs, radii, bounds and terminal weight as ConvexMPC), and this
+controller imposes its rows exactly, at every stage:
 
-    |p_i(k) - p_j(k)|^2 >= r_ij^2,    r_ij = min(s L0, |p_i(0) - p_j(0)|),
+    |p_i(k) - p_j(k)|^2 >= r_ij^2,    r_ij = min(r(x_0), |p_i(0) - p_j(0)|),
 
-with ``s = min_separation`` (default 0.1), ``L0`` the smallest distance between guarded agents
-in the scenario's initial state, and ``p(0)`` the current state (so zero input is always
-feasible). ``min_separation=0`` gives the bare problem.
+with ``r(x_0)`` the separation rule of (H) at the current state (``min_separation`` its transit
+fraction); ``r_ij`` never exceeds the current distance, so zero input is always feasible.
+``min_separation=0`` gives the bare problem.
 
 Status: ``"optimal"`` only when IPOPT returns ``Solve_Succeeded``; otherwise IPOPT's own
 ``return_status``. A start that ends ``Solved_To_Acceptable_Level`` is used (its status says so)
@@ -68,8 +69,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.controllers.horizon import DEFAULT_TRANSIT, HorizonProblem, SeparationRule
 from trajopt.errors import InputError
-from trajopt.formation import as_edges, guarded_pairs, relative_directions
+from trajopt.formation import as_edges, guarded_pairs
 from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State, plant_step
 
@@ -79,9 +81,8 @@ Array = NDArray[np.float64]
 #: (truncation error ``theta2^4 / 9! < 3e-22`` there).
 SERIES_THRESHOLD = 1e-4
 
-#: Default ``min_separation``: guarded pairs keep at least this fraction of the smallest initial
-#: distance between guarded agents.
-DEFAULT_SEPARATION = 0.1
+#: Default ``min_separation``: the transit fraction of (H)'s separation rule, shared with ConvexMPC.
+DEFAULT_SEPARATION = DEFAULT_TRANSIT
 
 #: IPOPT return statuses accepted as a usable (but not "optimal") solution.
 ACCEPTABLE = ("Solved_To_Acceptable_Level",)
@@ -439,9 +440,9 @@ class IpoptMPC:
     shooting : {"multiple", "single"}
         States as variables (default) or eliminated.
     min_separation : float
-        Fraction ``s`` of the smallest initial distance ``L0`` between guarded agents: every
-        guarded pair (every pair up to 20 agents, the measured pairs beyond) keeps
-        ``|p_i - p_j| >= r_ij = min(s L0, current |p_i - p_j|)`` at every stage (module doc,
+        The transit fraction of the separation rule of (H)
+        (:class:`~trajopt.controllers.horizon.SeparationRule`, the same as ConvexMPC's
+        ``safety``): every guarded pair keeps ``|p_i - p_j| >= r_ij`` at every stage (module doc,
         "Separation"). ``0`` removes the constraint: the bare problem of eq. (17).
 
     Per-step ``info``: ``status`` (``"optimal"`` iff IPOPT's ``Solve_Succeeded``, else its
@@ -495,36 +496,38 @@ class IpoptMPC:
         self.shooting = shooting
         self.min_separation = float(min_separation)
         self.scenario: Scenario | None = None
+        #: The horizon problem (H) (pairs, radii, bounds, terminal weight; built by :meth:`reset`).
+        self.horizon_problem: HorizonProblem | None = None
         self.problem: _Problem | None = None
         #: The last plan (solved, or the fallback); ``plan.status`` says which.
         self.plan: Plan | None = None
         self._rng = np.random.default_rng(seed)
         self._lam_g: Array | None = None
         self._lam_x: Array | None = None
-        self._radius = 0.0
 
     # ---------------------------------------------------------------- set-up
     def reset(self, scenario: Scenario) -> None:
         """Build (or fetch) the NLP for this scenario's graph and clear the warm start."""
         self.scenario = scenario
+        hp = HorizonProblem(
+            scenario, self.horizon, self.terminal, SeparationRule(transit=self.min_separation)
+        )
+        self.horizon_problem = hp
         self.problem = build_problem(
             scenario.n,
             scenario.edges,
             self.horizon,
             terminal=self.terminal,
             shooting=self.shooting,
-            separation=self.min_separation > 0,
+            separation=hp.separated,
             max_iter=self.max_iter,
             tol=self.tol,
         )
+        if hp.separated and not np.array_equal(self.problem.pairs, hp.pairs):
+            raise RuntimeError("IpoptMPC's NLP guards other pairs than (H)")  # pragma: no cover
         self._rng = np.random.default_rng(self.seed)
         self.plan = None
         self._lam_g = self._lam_x = None
-        pairs = self.problem.pairs  # the rows the NLP was built with
-        self._radius = 0.0
-        if len(pairs):
-            _, d0 = relative_directions(scenario.positions, pairs)
-            self._radius = self.min_separation * float(d0.min())
 
     def parameters(self, positions: Array, rotations: Array, M: Array | None = None) -> Array:
         """The NLP parameter vector at the current state (layout in :func:`build_problem`)."""
@@ -538,8 +541,8 @@ class IpoptMPC:
             [s.step],
         ]
         if prob.separation:
-            _, d = relative_directions(positions, prob.pairs)
-            parts.append(np.minimum(self._radius, d) ** 2)
+            assert self.horizon_problem is not None
+            parts.append(self.horizon_problem.radii(positions) ** 2)
         if prob.terminal == "lqr":
             if M is None:
                 raise InputError("terminal='lqr' needs the terminal cost matrix M")
@@ -619,10 +622,8 @@ class IpoptMPC:
         w_warm, P_warm, R_warm = self._guess(U_shift, pos, rot)
         M = None
         if self.terminal == "lqr":
-            from trajopt.controllers.lqr import terminal_cost_matrix
-
-            M = np.asarray(terminal_cost_matrix(s, P_warm[H], R_warm[H]), dtype=float)
-            M = 0.5 * (M + M.T)
+            assert self.horizon_problem is not None
+            M = self.horizon_problem.terminal_weight(P_warm[H], R_warm[H])
         par = self.parameters(pos, rot, M)
         lbx, ubx = self.bounds()
         lbg, ubg = prob.constraint_bounds()

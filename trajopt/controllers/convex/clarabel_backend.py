@@ -467,13 +467,13 @@ class ClarabelBackend:
         b[rows["trust"][0].ravel()] = (d.rho + d.pbar).ravel()
         b[rows["trust"][1].ravel()] = (d.rho - d.pbar).ravel()
         if self.npairs:
-            b[rows["sep"].ravel()] = -d.dsafe
+            b[rows["sep"]] = -d.dsafe[None, :]
         self.b = b
         # ---- P, q, constant
         q = self._q0.copy()
         q[self._iX.ravel()] += d.lin.ravel()
         if self.npairs:  # price per unit length, relative to the radius (model.SEPARATION_PENALTY)
-            q[self._iS.ravel()] = separation_price(self._separation_penalty, d.dsafe)
+            q[self._iS] = separation_price(self._separation_penalty, d.dsafe)[None, :]
         if aux:
             p_vals = [self._eye_y + d.LM @ d.LM.T] if lqr else []
             self.const = 0.0

@@ -155,8 +155,8 @@ class CvxpyBackend:
         sigma = None
         if len(pairs):
             par["gq"] = _Stack(H * len(pairs), (3,))
-            par["dsafe"] = cp.Parameter(nonneg=True)
-            par["sep_price"] = cp.Parameter(nonneg=True)
+            par["dsafe"] = cp.Parameter(H * len(pairs), nonneg=True)
+            par["sep_price"] = cp.Parameter(H * len(pairs), nonneg=True)
             sigma = cp.Variable(H * len(pairs), nonneg=True)
             sep = [
                 par["gq"][k * len(pairs) + q] @ (p[k, 3 * i : 3 * i + 3] - p[k, 3 * j : 3 * j + 3])
@@ -164,7 +164,7 @@ class CvxpyBackend:
                 for q, (i, j) in enumerate(pairs)
             ]
             cons.append(cp.hstack(sep) >= par["dsafe"] - sigma)
-            sep_cost = par["sep_price"] * cp.sum(sigma)
+            sep_cost = par["sep_price"] @ sigma
         cons += [cp.abs(v) <= s.v_max] if np.isfinite(s.v_max) else []
         cons += [cp.abs(w) <= s.omega_max] if np.isfinite(s.omega_max) else []
         if s.fix_positions:
@@ -224,8 +224,11 @@ class CvxpyBackend:
         par["r"].set(d.r)
         if d.gq is not None and "gq" in par:
             par["gq"].set(d.gq)
-            par["dsafe"].value = d.dsafe
-            par["sep_price"].value = separation_price(self.spec.separation_penalty, d.dsafe)
+            H = self.spec.horizon
+            par["dsafe"].value = np.tile(d.dsafe, H)
+            par["sep_price"].value = np.tile(
+                separation_price(self.spec.separation_penalty, d.dsafe), H
+            )
         if d.LM is not None:
             par["LM"].value = d.LM
 

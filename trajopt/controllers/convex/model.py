@@ -99,7 +99,8 @@ class StepData:
     ``Rbar_k^T Rbar_{k+1}``; ``vbar (H, n, 3)``; ``d (H, n, 3)`` ``= eps Rbar_k vbar_k``;
     ``lin (H, n, 9)``, ``J (H, m, 3, 3)``, ``K (H, m, 3, 9)``, ``r (H, m, 3)`` the bearing model
     of stages 1..H (:func:`bearing_model_data`, neighbours folded in for ``coupling="agent"``);
-    ``gq (H, q, 3)`` separation directions, ``dsafe`` the separation radius; ``LM (3m, 3m)``
+    ``gq (H, q, 3)`` separation directions, ``dsafe (q,)`` the separation radii of the guarded
+    pairs (:meth:`trajopt.controllers.horizon.HorizonProblem.radii`); ``LM (3m, 3m)``
     factor of the terminal cost (``None`` without one); ``rho`` the position trust radius.
     """
 
@@ -116,7 +117,7 @@ class StepData:
     K: Array
     r: Array
     gq: Array | None
-    dsafe: float
+    dsafe: Array
     LM: Array | None
 
 
@@ -161,11 +162,13 @@ def cos_floor(step: float, omega_max: float) -> float:
     return 1.0 + 2.0 * float(np.cos(theta_max))
 
 
-def separation_price(penalty: float, d_safe: float) -> float:
-    """Price per unit length of the separation slack: ``penalty`` per unit of violation relative
-    to ``d_safe`` (so the exact penalty stays exact at every formation scale); ``penalty`` itself
-    when ``d_safe = 0`` (the rows then only keep pairs from swapping sides)."""
-    return float(penalty) / d_safe if d_safe > 0 else float(penalty)
+def separation_price(penalty: float, d_safe: Array) -> Array:
+    """Price per unit length of each pair's separation slack: ``penalty`` per unit of violation
+    relative to its radius ``d_safe`` (so the exact penalty stays exact at every formation
+    scale); ``penalty`` itself where the radius is 0 (the row then only keeps the pair from
+    swapping sides)."""
+    r = np.asarray(d_safe, dtype=float)
+    return np.where(r > 0, float(penalty) / np.where(r > 0, r, 1.0), float(penalty))
 
 
 def separation_slack(data: StepData, pairs: NDArray[np.int_], p: Array) -> Array:
@@ -247,11 +250,12 @@ def step_data(
     R: Array,
     vbar: Array,
     rho: float,
-    dsafe: float,
-    terminal_matrix: Callable[[Array, Array], Array] | None = None,
+    dsafe: Array,
+    terminal_matrix: Callable[[Array, Array], Array | None] | None = None,
 ) -> StepData:
     """One step's :class:`StepData` about the nominal ``P (H+1, n, 3)``, ``R (H+1, n, 3, 3)``
-    rolled out under ``vbar (H, n, 3)`` from the current ``positions``.
+    rolled out under ``vbar (H, n, 3)`` from the current ``positions``; ``dsafe (q,)`` the
+    separation radii.
 
     ``terminal_matrix(P_H, R_H)`` gives the terminal weight ``M`` (``terminal="lqr"``).
     """
@@ -270,6 +274,8 @@ def step_data(
         if terminal_matrix is None:
             raise InputError("terminal='lqr' needs the terminal cost matrix")
         M = terminal_matrix(P[-1], R[-1])
+        if M is None:
+            raise InputError("terminal='lqr' needs the terminal cost matrix")
         lam, V = np.linalg.eigh(0.5 * (M + M.T))
         LM = V * np.sqrt(np.clip(lam, 0.0, None))
     return StepData(
@@ -286,7 +292,7 @@ def step_data(
         K=K,
         r=r,
         gq=gq,
-        dsafe=float(dsafe),
+        dsafe=np.broadcast_to(np.asarray(dsafe, dtype=float), (len(pairs),)).copy(),
         LM=LM,
     )
 

@@ -37,11 +37,13 @@ from trajopt.controllers.convex.model import (
     StepData,
     cos_floor,
     nominal_rollout,
+    separation_slack,
     step_data,
     tightness,
 )
+from trajopt.controllers.horizon import DEFAULT_TRANSIT, HorizonProblem, SeparationRule
 from trajopt.errors import InputError, recordable_error
-from trajopt.formation import guarded_pairs, relative_directions
+from trajopt.formation import relative_directions
 from trajopt.lift import lift_of
 from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State
@@ -102,10 +104,12 @@ class ConvexMPC:
         Every planned position stays within ``trust_radius * (shortest current edge)`` of its
         nominal, per coordinate: the positions' trust region of the sequential linearisation.
     safety : float
-        Every guarded pair (:func:`trajopt.formation.guarded_pairs`) is kept at least
-        ``safety * (smallest initial distance)`` apart by the linear row
-        ``gbar^T (p_i - p_j) >= d`` (a lower bound on the distance, so it holds for the plant's
-        next state), imposed with an exact penalty so that the program is always feasible.
+        The transit fraction of the separation rule of (H)
+        (:class:`~trajopt.controllers.horizon.SeparationRule`): every guarded pair keeps
+        ``r_ij = min(safety d0, c (d*_min / s*) s(x), |p_i - p_j|)``, imposed by the linear row
+        ``gbar^T (p_i - p_j) >= r_ij`` (a lower bound on the distance, so it holds for the
+        plant's next state) with an exact penalty, so that the program is always feasible.
+        ``0``: the rows only keep pairs from swapping sides.
     solver_options : dict, optional
         Extra Clarabel settings (``clarabel.DefaultSettings`` names, e.g. ``max_iter``).
     backend : str
@@ -120,7 +124,9 @@ class ConvexMPC:
     ``attempt_statuses``, ``attempt_solver_statuses``, ``used_attempt`` (when an earlier
     ``optimal_inaccurate`` attempt is used), ``iterations``, ``solver_time``, ``wall_time``,
     ``linear_solver``, ``error`` (only when no attempt is usable), ``fallback``; with a solution
-    also ``objective`` and the tightness measures (:func:`~.model.tightness`).
+    also ``objective``, the tightness measures (:func:`~.model.tightness`) and
+    ``separation_slack`` (the largest first-stage slack of the separation rows: the plant's next
+    state keeps every guarded pair at least its radius minus this apart).
 
     Examples
     --------
@@ -150,7 +156,7 @@ class ConvexMPC:
         fix_positions: bool = False,
         bearing_model: Literal["coupled", "joint", "split"] = "coupled",
         trust_radius: float = 0.25,
-        safety: float = 0.3,
+        safety: float = DEFAULT_TRANSIT,
         solver_options: dict[str, Any] | None = None,
         backend: str = "fast",
     ) -> None:
@@ -158,7 +164,7 @@ class ConvexMPC:
         if not trust_radius > 0:
             raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
         self.trust_radius = float(trust_radius)
-        if not 0 <= safety < 1:
+        if isinstance(safety, bool) or not isinstance(safety, int | float) or not 0 <= safety < 1:
             raise InputError(f"safety must be in [0, 1), got {safety!r}")
         self.safety = float(safety)
         horizon = check_horizon(horizon)
@@ -183,12 +189,13 @@ class ConvexMPC:
             if not hasattr(known, key):
                 raise InputError(f"solver_options: unknown Clarabel setting {key!r}")
         self.scenario: Scenario | None = None
+        #: The horizon problem (H) this controller relaxes (built by :meth:`reset`).
+        self.horizon_problem: HorizonProblem | None = None
         #: The backend holding this controller's program (built by :meth:`reset`).
         self.program: Backend | None = None
         #: The last solved plan (``None`` before the first solution and after a fallback).
         self.plan: Plan | None = None
         self._key: tuple | None = None
-        self._d_safe = 0.0
         self._plan_v: Array | None = None  # inputs of the last plan, shifted to the next nominal
         self._plan_w: Array | None = None
 
@@ -198,12 +205,16 @@ class ConvexMPC:
         return self.program
 
     # ------------------------------------------------------------------ build
-    def spec(self, s: Scenario) -> ProgramSpec:
+    def _make_horizon_problem(self, s: Scenario) -> HorizonProblem:
+        return HorizonProblem(s, self.horizon, self.terminal, SeparationRule(transit=self.safety))
+
+    def spec(self, s: Scenario, problem: HorizonProblem | None = None) -> ProgramSpec:
         """The structure of this controller's program on scenario ``s``."""
+        problem = problem if problem is not None else self._make_horizon_problem(s)
         return ProgramSpec(
             n=s.n,
             edges=s.edges,
-            pairs=guarded_pairs(s.n, s.edges),
+            pairs=problem.pairs,
             horizon=self.horizon,
             eps=s.step,
             W1=s.W1,
@@ -221,17 +232,14 @@ class ConvexMPC:
     def reset(self, scenario: Scenario) -> None:
         """Build the program for ``scenario`` (kept when the structure is unchanged) and clear
         the plan."""
-        spec = self.spec(scenario)
+        problem = self._make_horizon_problem(scenario)
+        spec = self.spec(scenario, problem)
         key = spec.key()
         if self.program is None or key != self._key:
             self.program = make_backend(self.backend, spec)
             self._key = key
         self.scenario = scenario
-        self._d_safe = 0.0
-        pairs = spec.pairs
-        if len(pairs):
-            _, d0 = relative_directions(scenario.positions, pairs)
-            self._d_safe = self.safety * float(d0.min())
+        self.horizon_problem = problem
         self.plan = None
         self._plan_v = None
         self._plan_w = None
@@ -254,16 +262,9 @@ class ConvexMPC:
 
     def _step_data(self, state: State, P: Array, R: Array, vbar: Array) -> StepData:
         """The numerical data of this step's program (the same for every backend)."""
-        s = self.scenario
-        prog = self.program
-        assert s is not None and prog is not None
+        s, prog, problem = self.scenario, self.program, self.horizon_problem
+        assert s is not None and prog is not None and problem is not None
         _, d_now = relative_directions(state.positions, s.edges)
-
-        def terminal_matrix(PH: Array, RH: Array) -> Array:
-            from trajopt.controllers.lqr import terminal_cost_matrix
-
-            return terminal_cost_matrix(s, PH, RH)
-
         return step_data(
             prog.spec,
             s.desired_bearings,
@@ -272,8 +273,8 @@ class ConvexMPC:
             R,
             vbar,
             rho=self.trust_radius * float(d_now.min()),
-            dsafe=self._d_safe,
-            terminal_matrix=terminal_matrix,
+            dsafe=problem.radii(state.positions),
+            terminal_matrix=problem.terminal_weight,
         )
 
     # ------------------------------------------------------------------ solve
@@ -337,7 +338,8 @@ class ConvexMPC:
             raise RuntimeError("ConvexMPC.step called before reset")
         t0 = time.perf_counter()
         P, R, vbar, wbar = self._nominal(state)
-        prog.fill(self._step_data(state, P, R, vbar))
+        data = self._step_data(state, P, R, vbar)
+        prog.fill(data)
         used, info = self._solve()
         info["wall_time"] = time.perf_counter() - t0
         if used is None or used.plan is None:
@@ -355,6 +357,9 @@ class ConvexMPC:
         value = float(used.objective) if used.objective is not None else prog.objective(plan)
         info["objective"] = value
         info.update(tightness(plan, prog.objective, value))
+        # the first stage's slack: by how much the plant's next state may undercut the radii
+        slack = separation_slack(data, prog.spec.pairs, plan.p)[: len(prog.spec.pairs)]
+        info["separation_slack"] = float(slack.max(initial=0.0))
         return self._plan_v[0].copy(), self._plan_w[0].copy(), info
 
     # ------------------------------------------------------------------ plan
