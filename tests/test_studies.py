@@ -461,16 +461,17 @@ def test_the_reports_configuration_is_a_study_configuration():
 #: (4 agents, one initial condition per class, H = 1, 50 steps), as computed by the study
 #: pipeline that came before trajopt.runs: steps run, stop reason, steps to 1e-6 (exact), then
 #: final error, total cost and energy (1e-9 relative); the Monte Carlo rows start with the
-#: outcome. A change of a controller's numerics changes them, and they are recorded again.
+#: outcome. A change of a controller's numerics changes them, and they are recorded again
+#: (commit message: which change, and that the outcomes are otherwise the same).
 # fmt: off
 PINNED_HORIZON = {  # (controller, H): values
     ("ipopt", 1): (
         40, "steps", None,
-        2.467089996702735e-05, 7.3401754060379, 0.12884053072385146,
+        2.4670892343785407e-05, 7.340175366615529, 0.12884053145208138,
     ),
     ("ipopt", 3): (
         40, "steps", 39,
-        2.418436967652534e-07, 7.146840519871586, 0.15932929217072475,
+        2.418435939137831e-07, 7.1468405194260995, 0.15932929217032782,
     ),
     ("mpc", 1): (
         40, "steps", None,
@@ -490,37 +491,17 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         "converged", 45, "converged", 45,
         7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
     ),
-    ("near-collinear", "ipopt-ms3"): (
-        "converged", 45, "converged", 45,
-        7.934017615995344e-07, 4.777672066969426, 0.08527634541799085,
-    ),
     ("near-collinear", "ipopt"): (
         "converged", 45, "converged", 45,
-        7.934407001225764e-07, 4.777673541153488, 0.0852762717571191,
+        7.934399915604169e-07, 4.777673545565455, 0.08527626247688043,
+    ),
+    ("near-collinear", "ipopt-ms3"): (
+        "converged", 45, "converged", 45,
+        7.934017026613005e-07, 4.777672095978162, 0.08527633490974952,
     ),
     ("near-collinear", "mpc"): (
         "converged", 45, "converged", 45,
         7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
-    ),
-    ("near-pi-collinear", "gradient"): (
-        "slow", 50, "steps", None,
-        0.0025748488003330097, 6.64457466910619, 0.06391838292762438,
-    ),
-    ("near-pi-collinear", "greedy"): (
-        "converged", 45, "converged", 45,
-        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
-    ),
-    ("near-pi-collinear", "ipopt-ms3"): (
-        "converged", 48, "converged", 48,
-        8.771630121315321e-07, 5.137668513777634, 0.0956335160234248,
-    ),
-    ("near-pi-collinear", "ipopt"): (
-        "converged", 48, "converged", 48,
-        8.771630121315321e-07, 5.137668513777634, 0.0956335160234248,
-    ),
-    ("near-pi-collinear", "mpc"): (
-        "converged", 45, "converged", 45,
-        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
     ),
     ("near-pi", "gradient"): (
         "slow", 50, "steps", None,
@@ -530,17 +511,37 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         "slow", 50, "steps", None,
         3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
     ),
-    ("near-pi", "ipopt-ms3"): (
-        "slow", 50, "steps", None,
-        6.136978910358538e-06, 9.665383277825825, 0.1357448676669138,
-    ),
     ("near-pi", "ipopt"): (
         "slow", 50, "steps", None,
-        6.136984956639805e-06, 9.665383433000988, 0.13574485530280375,
+        6.136983643814227e-06, 9.665383433303225, 0.1357448553187339,
+    ),
+    ("near-pi", "ipopt-ms3"): (
+        "slow", 50, "steps", None,
+        6.136977607495671e-06, 9.665383278211022, 0.13574486767341448,
     ),
     ("near-pi", "mpc"): (
         "slow", 50, "steps", None,
         3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
+    ),
+    ("near-pi-collinear", "gradient"): (
+        "slow", 50, "steps", None,
+        0.0025748488003330097, 6.64457466910619, 0.06391838292762438,
+    ),
+    ("near-pi-collinear", "greedy"): (
+        "converged", 45, "converged", 45,
+        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
+    ),
+    ("near-pi-collinear", "ipopt"): (
+        "converged", 49, "converged", 49,
+        7.674984693262953e-07, 5.127487969296979, 0.09438342612030666,
+    ),
+    ("near-pi-collinear", "ipopt-ms3"): (
+        "converged", 49, "converged", 49,
+        7.674984693262953e-07, 5.127487969296979, 0.09438342612030666,
+    ),
+    ("near-pi-collinear", "mpc"): (
+        "converged", 45, "converged", 45,
+        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
     ),
     ("random", "gradient"): (
         "slow", 50, "steps", None,
@@ -550,13 +551,13 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         "slow", 50, "steps", None,
         1.3538817658127564e-06, 9.026944283828687, 0.1515639211722979,
     ),
-    ("random", "ipopt-ms3"): (
-        "slow", 50, "steps", None,
-        1.750161480861028e-06, 8.154933960795173, 0.13886779907947255,
-    ),
     ("random", "ipopt"): (
         "slow", 50, "steps", None,
-        1.750161480861028e-06, 8.154933960795173, 0.13886779907947255,
+        1.8688914087570763e-06, 8.186720856535437, 0.13835862668153923,
+    ),
+    ("random", "ipopt-ms3"): (
+        "slow", 50, "steps", None,
+        1.868891467894781e-06, 8.186720695026615, 0.13835865534890657,
     ),
     ("random", "mpc"): (
         "slow", 50, "steps", None,
