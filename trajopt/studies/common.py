@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from trajopt.errors import InputError
 from trajopt.runs import Batch, RunSpec, RunStore, run_specs
 from trajopt.studies.config import jobs_of, scheduler_of
 from trajopt.tables import Table
@@ -24,11 +25,15 @@ __all__ = [
     "MARKERS",
     "Method",
     "allowed",
+    "color_of",
     "fmax",
     "median",
+    "method_label",
     "ms",
+    "registered",
     "run_study",
     "table",
+    "takes_option",
     "tol_text",
 ]
 
@@ -52,6 +57,46 @@ class Method:
         return RunSpec(
             controller=self.controller, horizon=self.horizon, options=self.options, **fields
         )
+
+
+def method_label(
+    controller: str, horizon: int | None = None, options: Sequence[tuple[str, Any]] = ()
+) -> str:
+    """A method's row label: ``"greedy"``, ``"mpc H=1"``, ``"mpc H=5 trust_radius=1"``.
+
+    >>> method_label("mpc", 5, (("trust_radius", 1.0),)), method_label("greedy")
+    ('mpc H=5 trust_radius=1', 'greedy')
+    """
+    parts = [controller] + ([] if horizon is None else [f"H={horizon}"])
+    parts += [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in options]
+    return " ".join(parts)
+
+
+def registered(controller: str, horizon: bool = False) -> bool:
+    """Whether ``controller`` is registered (and, with ``horizon``, takes one in a run spec): a
+    study adds the rows of controllers that other work registers only once they are there."""
+    from trajopt.controllers import CONTROLLERS
+    from trajopt.runs import HORIZON_CONTROLLERS
+
+    return controller in CONTROLLERS and (not horizon or controller in HORIZON_CONTROLLERS)
+
+
+def takes_option(controller: str, option: str) -> bool:
+    """Whether the registered ``controller`` accepts the keyword ``option`` (a study uses a
+    newer option, such as ConvexMPC's ``scp_iterations``, only where it exists)."""
+    import inspect
+
+    from trajopt.controllers import make_controller
+
+    if not registered(controller):
+        return False
+    try:
+        make_controller(controller, **{option: None})
+    except InputError as exc:
+        return "unknown option" not in str(exc)
+    except (TypeError, ValueError):  # the option exists, None is not a value for it
+        return True
+    return option in inspect.signature(type(make_controller(controller)).__init__).parameters
 
 
 def allowed(cfg: Any, methods: Sequence[Method]) -> tuple[list[Method], list[Method]]:
@@ -132,6 +177,16 @@ COLUMN_FORMATS = {
     "worst final error": ".2e",
     "median run [s]": ".3g",
     "wall [s]": ".3g",
+    "median time to 1e-3 [s]": ".3g",
+    "median excess [%]": ".3g",
+    "worst excess [%]": ".3g",
+    "median vs hold still": ".4g",
+    "median plan [ms]": ".3g",
+    "trust radius": ".3g",
+    "worst steps to 1e-6": ".0f",
+    "closest approach": ".3g",
+    "final error (IPOPT)": ".2e",
+    "final error (ConvexMPC)": ".2e",
 }
 
 COLORS = {
@@ -140,7 +195,22 @@ COLORS = {
     "ipopt-ms3": "tab:red",
     "greedy": "tab:green",
     "gradient": "tab:purple",
+    "mpc H=1": "tab:cyan",
+    "dmpc": "tab:brown",
+    "lqr": "tab:gray",
 }
+
+
+def color_of(label: str) -> str:
+    """The colour of a method label: its own entry of :data:`COLORS`, else its controller's
+    (the label's first word).
+
+    >>> color_of("mpc H=1"), color_of("ipopt H=5"), color_of("nope")
+    ('tab:cyan', 'tab:orange', 'k')
+    """
+    return COLORS.get(label) or COLORS.get(label.split(" ")[0], "k")
+
+
 MARKERS = ("o", "s", "^", "D", "v", "P")
 
 
