@@ -436,13 +436,15 @@ def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
     small = {
         "horizon": {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 2},
         "monte_carlo": {"n": 4, "per_class": 1, "classes": ("random",), "steps": 2},
-    }
+        "trap-search": {"n": 4, "families": ("flip-z",), "per_family": 1, "hunts": (),
+                        "steps": 2, "confirm_steps": 3},
+    }  # fmt: skip
     assert set(studies.STUDIES) == set(small)
     for name, entry in studies.STUDIES.items():
         res = studies.registry.run(name, cfg, tmp_path, **small[name])
         assert res.name == name and entry.help
         assert (tmp_path / "studies" / name).is_dir()
-    with pytest.raises(InputError, match="unknown study 'nope'.*horizon, monte_carlo"):
+    with pytest.raises(InputError, match="unknown study 'nope'.*horizon, monte_carlo, trap-search"):
         studies.registry.get("nope")
 
 

@@ -9,6 +9,8 @@ its tables by key. Every run is a :class:`~trajopt.runs.RunSpec` run by the one 
 * :func:`horizon_study` (:mod:`~trajopt.studies.horizon`): what a longer horizon buys;
 * :func:`monte_carlo` (:mod:`~trajopt.studies.monte_carlo`): convex MPC against IPOPT from many
   initial conditions (families: :mod:`trajopt.runs.initial`);
+* :func:`trap_search` (:mod:`~trajopt.studies.traps`): starts where IPOPT fails and the convex
+  MPC succeeds, and the reverse (stored: :mod:`~trajopt.studies.stored`);
 * :data:`STUDIES` (:mod:`~trajopt.studies.registry`): the studies by name.
 """
 
@@ -60,6 +62,7 @@ from trajopt.studies.outcomes import (
 )
 from trajopt.studies.registry import STUDIES
 from trajopt.studies.result import FigureSpec, StudyResult
+from trajopt.studies.traps import TRAP_FAMILIES, TrapSettings, trap_search, trap_search_report
 
 __all__ = [
     "COARSE_TOL",
@@ -83,6 +86,7 @@ __all__ = [
     "STALL_DECREASE",
     "STALL_WINDOW",
     "STUDIES",
+    "TRAP_FAMILIES",
     "SUCCESS_TOL",
     "Disagreement",
     "FigureSpec",
@@ -94,6 +98,7 @@ __all__ = [
     "StudyConfig",
     "StudyResult",
     "StudySettings",
+    "TrapSettings",
     "build_controller",
     "build_scenario",
     "centred_singular_values",
@@ -112,4 +117,6 @@ __all__ = [
     "random_axes",
     "run_study",
     "succeeded",
+    "trap_search",
+    "trap_search_report",
 ]

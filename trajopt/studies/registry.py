@@ -54,6 +54,11 @@ STUDIES: dict[str, StudyEntry] = {
             "trajopt.studies.monte_carlo:monte_carlo",
             "convex MPC against IPOPT from many initial conditions: success, stalls",
         ),
+        StudyEntry(
+            "trap-search",
+            "trajopt.studies.traps:trap_search",
+            "starts where IPOPT fails and ConvexMPC succeeds, and the reverse (long: stored)",
+        ),
     )
 }
 
