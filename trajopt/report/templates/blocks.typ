@@ -52,7 +52,7 @@
     },
   )
   if t.note != "" {
-    block(above: -0.4em, text(8pt, fill: luma(30%), t.note))
+    block(above: 0.5em, below: 1.2em, text(8pt, fill: luma(30%), t.note))
   }
 }
 
