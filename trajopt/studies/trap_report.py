@@ -23,6 +23,7 @@ TRAP_SUMMARY_COLUMNS = (
     "ConvexMPC converged",
     "IPOPT fails, ConvexMPC ok",
     "ConvexMPC fails, IPOPT ok",
+    "still slow",
     "traps",
     "median IPOPT steps",
     "median ConvexMPC steps",
@@ -92,6 +93,7 @@ def present_trap_search(archive: Archive) -> StudyResult:
         )
         rows.append([
             src, len(names), _count(ri), _count(rm), i_only, m_only,
+            sum(r.ok and outcome(r) == "slow" for (nm, _), r in confirm.items() if nm in names),
             sum(t["candidate"] in names for t in traps),
             median(r.steps_to_1e_6 for r in ri if r is not None and succeeded(r)),
             median(r.steps_to_1e_6 for r in rm if r is not None and succeeded(r)),
@@ -111,8 +113,9 @@ def present_trap_search(archive: Archive) -> StudyResult:
             rows,
             caption=f"{st['n']} agents, H = {st['horizon']}, at most {st['steps']} steps, "
             f"converged: bearing error below {SUCCESS_TOL:g}. Hunts (differential evolution) run "
-            "the other method only where the hunted one failed. A trap: a failure that remains "
-            f"with {st['confirm_steps']} steps while the other method converged.",
+            "the other method only where the hunted one failed. Such a failure is run again "
+            f"with {st['confirm_steps']} steps: still slow (decreasing at the end), or a trap "
+            "(stalled, failed solves or a collision) while the other method converged.",
             note="One row per run: trap_search_runs.csv; the traps' scenario files: traps/.",
         )
     ]
@@ -153,6 +156,7 @@ def present_trap_search(archive: Archive) -> StudyResult:
                 size=(6.5, 3.0),
             )
         )
+    slow = sum(r.ok and outcome(r) == "slow" for r in confirm.values())
     fails_i = [t for t in traps if t["fails"] == ipopt]
     fails_m = [t for t in traps if t["fails"] == mpc]
     findings = [
@@ -160,7 +164,13 @@ def present_trap_search(archive: Archive) -> StudyResult:
         f"({len(sources)} sources: structured families and differential-evolution hunts).",
         f"IPOPT failed where ConvexMPC converged on {len(fails_i)} traps, and ConvexMPC failed "
         f"where IPOPT converged on {len(fails_m)}"
-        + (f" (outcomes: {', '.join(sorted({t['outcome'] for t in traps}))})." if traps else "."),
+        + (f" (outcomes: {', '.join(sorted({t['outcome'] for t in traps}))})" if traps else "")
+        + (
+            f"; {slow} more failures were only slow, still decreasing after "
+            f"{st['confirm_steps']} steps."
+            if slow
+            else "."
+        ),
     ]
     claim = "the paper's claim that 'globally optimal convergence is guaranteed'"
     if fails_m:

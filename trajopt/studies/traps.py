@@ -17,7 +17,8 @@ on it in closed loop (at most ``steps`` steps, stopped below 1e-6). Candidates c
 
 A run fails when it did not end below 1e-6 (:func:`~trajopt.studies.outcomes.outcome`: stalled,
 slow, solver failures, collision). A failure of one method where the other converged is rerun
-with ``confirm_steps``; when it still fails it is a *trap*, saved as a scenario file with the
+with ``confirm_steps``; when it still fails and is not merely slow (:data:`TRAP_OUTCOMES`: it
+stalls, its solves fail, or it collides) it is a *trap*, saved as a scenario file with the
 failing and the succeeding method in its comments (a ``# trap = {...}`` line of JSON that
 :func:`read_trap` reads back). The full design runs outside the report (``trajopt study
 trap-search --out DIR``, ``make trap-search``; resumable) and is archived
@@ -70,6 +71,9 @@ TRAP_FAMILIES = (
     "swapped",
     "team-turned",
 )
+#: Outcomes of a failing run, at the longer budget, that make a trap; a run still decreasing
+#: there (``slow``) is not one.
+TRAP_OUTCOMES = ("stalled", "solver failures", "collision")
 #: Standard deviation of the position noise of the structured families (breaks their symmetry).
 FAMILY_NOISE = 0.05
 #: Parameters of the searched family beyond one turn angle per agent (:func:`decode`).
@@ -448,7 +452,7 @@ def _confirm(search: _Search) -> list[dict[str, Any]]:
     traps = []
     for nm, fail, ok in disputes:
         long = search.confirm[(nm, fail)]
-        if succeeded(long) is False:
+        if succeeded(long) is False and outcome(long) in TRAP_OUTCOMES:
             good = search.records[(nm, ok)]
             traps.append({"candidate": nm, "fails": fail, "succeeds": ok,
                           "outcome": outcome(long), "final_error": long.final_error,
