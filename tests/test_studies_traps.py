@@ -191,3 +191,32 @@ def test_a_hunt_evaluates_whole_generations_and_tracks_the_hardest(tmp_path):
     assert mpc == {s for s, r in ip.items() if not succeeded(r)}
     assert max(hunt["history"]) == pytest.approx(max(hardness(r, 15) for r in ip.values()))
     assert res.summary["ipopt_runs"] >= len(ip)
+
+
+def test_without_both_controllers_nothing_runs(tmp_path):
+    res = trap_search(StudyConfig(quick=True, jobs=1, controllers=("gradient",)), tmp_path)
+    assert res.summary["runs"] == 0 and "Not run" in res.findings[0]
+    assert not (tmp_path / "studies").exists()
+
+
+def test_the_report_section_sets_the_stored_search(planted, tmp_path):
+    """The comparison's section reads the archive under the report's directory."""
+    from pypdf import PdfReader
+
+    from trajopt import report
+    from trajopt.report import Document
+    from trajopt.report.sections import COMPARISON_SECTIONS
+
+    out, _, _, res = planted
+    arch = Archive.load(archive_path(out, "trap-search", quick=True))
+    dest = archive_path(tmp_path, "trap-search")
+    dest.parent.mkdir(parents=True)
+    arch.save(dest)
+    sec = next(s for s in COMPARISON_SECTIONS if s.title == "Trap search")
+    cfg = report.ReportConfig.make(True, progress=False)
+    report.build(tmp_path, quick=True, config=cfg, documents=[Document("x.pdf", "X", [sec])])
+    text = " ".join(
+        " ".join((p.extract_text() or "").split()) for p in PdfReader(tmp_path / "x.pdf").pages
+    )
+    assert "1. Trap search" in text and "The traps found" in text
+    assert "computed on" in text and "flip-z" in text

@@ -231,11 +231,18 @@ def present_trap_search(archive: Archive) -> StudyResult:
     )
 
 
+def _phase_color(phase: str) -> str:
+    """Structured candidates grey; a hunt in its hunted controller's colour."""
+    return color_of(phase.split(" ")[-1]) if phase.startswith("hunt") else "0.45"
+
+
 def _draw(runs, cands, ipopt, mpc, hunts):
     def draw(fig) -> None:
+        from matplotlib.ticker import MaxNLocator, NullFormatter
+
         ax, bx = fig.subplots(1, 2)
         phases = list(dict.fromkeys(c["phase"] for c in cands.values()))
-        for k, ph in enumerate(phases):
+        for ph in phases:
             pts = [
                 (runs[(nm, ipopt)].final_error, runs[(nm, mpc)].final_error)
                 for nm, c in cands.items()
@@ -244,7 +251,7 @@ def _draw(runs, cands, ipopt, mpc, hunts):
             ]  # fmt: skip
             if pts:
                 x, y = np.maximum(np.array(pts, dtype=float).T, 1e-12)
-                ax.scatter(x, y, s=10, lw=0, color=f"C{k}", label=ph)
+                ax.scatter(x, y, s=10, lw=0, color=_phase_color(ph), label=ph)
         for f in (ax.axvline, ax.axhline):
             f(SUCCESS_TOL, color="k", ls=":", lw=0.8)
         ax.set_xscale("log")
@@ -255,9 +262,12 @@ def _draw(runs, cands, ipopt, mpc, hunts):
         for h, d in hunts.items():
             hist = d.get("history", [])
             if hist:
-                bx.plot(range(len(hist)), hist, marker="o", ms=3, color=color_of(h),
+                bx.plot(range(len(hist)), hist, marker="o", ms=3, color=_phase_color(f"hunt {h}"),
                         label=f"hunt {h}")  # fmt: skip
         bx.set_xlabel("generation", fontsize=8)
+        bx.xaxis.set_major_locator(MaxNLocator(integer=True))
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_minor_formatter(NullFormatter())
         bx.set_ylabel("hardest candidate", fontsize=8)
         if hunts:
             bx.legend(fontsize=6.5, frameon=False)

@@ -113,7 +113,7 @@ class TrapSettings:
         if getattr(cfg, "quick", False):
             base |= {"steps": 60, "confirm_steps": 120, "targets": 2,
                      "families": ("flip-x", "mirrored", "team-turned"), "per_family": 1,
-                     "population": 5, "generations": 0}  # fmt: skip
+                     "hunts": ("ipopt",), "population": 5, "generations": 0}  # fmt: skip
         base.update(overrides)
         s = cls(**base)
         for f in s.families:
@@ -536,7 +536,7 @@ def trap_search(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
     Parameters
     ----------
     cfg : a :class:`~trajopt.studies.config.StudySettings` (``quick``: 3 families, one
-        candidate each, hunts of 5 candidates, 60 steps)
+        candidate each, one IPOPT hunt of 5 candidates, 60 steps)
     out_dir : run files, candidates, traps and the archive in
         ``out_dir/studies/trap-search/{full,quick}``
     **overrides : fields of :class:`TrapSettings` (``traps_dir``: also save the traps there)
@@ -551,6 +551,17 @@ def trap_search(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
 
     settings = TrapSettings.make(cfg, **overrides)
     quick = bool(getattr(cfg, "quick", False))
+    wanted = getattr(cfg, "controllers", None)
+    if wanted is not None and not {"ipopt", "mpc"} <= set(wanted):
+        return StudyResult(
+            name=STUDY,
+            title="Trap search",
+            findings=[
+                "Not run: the trap search compares ipopt and mpc, and the configuration "
+                f"lists {', '.join(wanted) or 'no controller'}."
+            ],  # fmt: skip
+            summary={"runs": 0, "computed": 0, "skipped": 0, "failed_runs": 0},
+        )
     t0 = time.perf_counter()
     with study_dir(cfg, out_dir, mode_name(STUDY, quick)) as (out, where):
         search = _Search(settings, out, cfg)

@@ -25,4 +25,5 @@ COMPARISON_SECTIONS: list[Section] = [
     study_section("MPC horizon study", "horizon_study", "horizon"),
     study_section("Monte Carlo: convex MPC against IPOPT", "monte_carlo", "monte-carlo"),
     Section("Performance", performance.section, "performance"),
+    study_section("Trap search", "trap_search_report", "trap-search"),
 ]
