@@ -10,7 +10,8 @@ export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: all venv test test-all lint format report report-quick bench bench-doc lab clean trap-search
+.PHONY: all venv test test-all lint format report report-quick bench bench-doc lab clean trap-search \
+	monte-carlo-7
 
 all: test
 
@@ -42,13 +43,16 @@ report: $(STAMP)
 report-quick: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/trajopt report --quick --out reports
 
-# a stored study (long; resumable: run again after a stop), read back by `make report`;
+# the stored studies (long; resumable: run again after a stop), read back by `make report`;
 # the traps found are copied to examples/traps/
 trap-search: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/trajopt study trap-search --out reports --jobs $(JOBS)
 	mkdir -p examples/traps
 	for f in reports/studies/trap-search/full/traps/*.toml; do \
 		if [ -f "$$f" ]; then cp "$$f" examples/traps/; fi; done
+
+monte-carlo-7: $(STAMP)
+	MPLBACKEND=Agg $(BIN)/trajopt study monte-carlo-7 --out reports --jobs $(JOBS)
 
 bench: $(STAMP)
 	$(BIN)/trajopt bench --json reports/bench.json

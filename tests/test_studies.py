@@ -433,18 +433,24 @@ def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
     """``trajopt study NAME`` writes into DIR/studies/NAME: the registry's name, the study's
     own directory and its result's name agree (one entry adds a study)."""
     cfg = tiny_cfg(controllers=("gradient",))
+    both = tiny_cfg(controllers=("ipopt", "mpc"))  # the trap search needs both or runs nothing
     small = {
         "horizon": {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 2},
         "monte_carlo": {"n": 4, "per_class": 1, "classes": ("random",), "steps": 2},
+        "monte-carlo-7": {"n": 4, "targets": 1, "horizons": (1,), "steps": 2},
         "trap-search": {"n": 4, "families": ("flip-z",), "per_family": 1, "hunts": (),
                         "steps": 2, "confirm_steps": 3},
     }  # fmt: skip
     assert set(studies.STUDIES) == set(small)
     for name, entry in studies.STUDIES.items():
-        res = studies.registry.run(name, cfg, tmp_path, **small[name])
+        res = studies.registry.run(
+            name, both if name == "trap-search" else cfg, tmp_path, **small[name]
+        )
         assert res.name == name and entry.help
         assert (tmp_path / "studies" / name).is_dir()
-    with pytest.raises(InputError, match="unknown study 'nope'.*horizon, monte_carlo, trap-search"):
+    with pytest.raises(
+        InputError, match="unknown study 'nope'.*horizon, monte_carlo, monte-carlo-7, trap-search"
+    ):
         studies.registry.get("nope")
 
 

@@ -9,6 +9,8 @@ its tables by key. Every run is a :class:`~trajopt.runs.RunSpec` run by the one 
 * :func:`horizon_study` (:mod:`~trajopt.studies.horizon`): what a longer horizon buys;
 * :func:`monte_carlo` (:mod:`~trajopt.studies.monte_carlo`): convex MPC against IPOPT from many
   initial conditions (families: :mod:`trajopt.runs.initial`);
+* :func:`monte_carlo_7` (:mod:`~trajopt.studies.monte_carlo_7`): the same with seven agents
+  on 50 targets (stored);
 * :func:`trap_search` (:mod:`~trajopt.studies.traps`): starts where IPOPT fails and the convex
   MPC succeeds, and the reverse (stored: :mod:`~trajopt.studies.stored`);
 * :data:`STUDIES` (:mod:`~trajopt.studies.registry`): the studies by name.
@@ -47,6 +49,11 @@ from trajopt.studies.monte_carlo import (
     MC_SUMMARY_COLUMNS,
     MonteCarloSettings,
     monte_carlo,
+)
+from trajopt.studies.monte_carlo_7 import (
+    MonteCarlo7Settings,
+    monte_carlo_7,
+    monte_carlo_7_report,
 )
 from trajopt.studies.outcomes import (
     COARSE_TOL,
@@ -92,6 +99,7 @@ __all__ = [
     "FigureSpec",
     "HorizonSettings",
     "Method",
+    "MonteCarlo7Settings",
     "MonteCarloSettings",
     "RunRecord",
     "RunSpec",
@@ -111,6 +119,8 @@ __all__ = [
     "initial_condition",
     "initial_metrics",
     "monte_carlo",
+    "monte_carlo_7",
+    "monte_carlo_7_report",
     "near_collinear_positions",
     "near_pi_rotations",
     "outcome",

@@ -55,6 +55,11 @@ STUDIES: dict[str, StudyEntry] = {
             "convex MPC against IPOPT from many initial conditions: success, stalls",
         ),
         StudyEntry(
+            "monte-carlo-7",
+            "trajopt.studies.monte_carlo_7:monte_carlo_7",
+            "ConvexMPC against IPOPT (and dmpc) on 50 random 7-agent targets (long: stored)",
+        ),
+        StudyEntry(
             "trap-search",
             "trajopt.studies.traps:trap_search",
             "starts where IPOPT fails and ConvexMPC succeeds, and the reverse (long: stored)",
