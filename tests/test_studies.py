@@ -437,6 +437,10 @@ def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
     small = {
         "horizon": {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 2},
         "monte_carlo": {"n": 4, "per_class": 1, "classes": ("random",), "steps": 2},
+        "plan-quality": {"scenarios": (("random-rigid-4", 0),), "horizons": (2,),
+                         "record_steps": (0,)},
+        "time-to-formation": {"horizons": (1,), "trust_radii": (), "tradeoff_horizon": 1,
+                              "steps": 2},
         "monte-carlo-7": {"n": 4, "targets": 1, "horizons": (1,), "steps": 2},
         "trap-search": {"n": 4, "families": ("flip-z",), "per_family": 1, "hunts": (),
                         "steps": 2, "confirm_steps": 3},
@@ -444,12 +448,12 @@ def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
     assert set(studies.STUDIES) == set(small)
     for name, entry in studies.STUDIES.items():
         res = studies.registry.run(
-            name, both if name == "trap-search" else cfg, tmp_path, **small[name]
+            name, both if name in ("trap-search", "plan-quality") else cfg, tmp_path, **small[name]
         )
         assert res.name == name and entry.help
         assert (tmp_path / "studies" / name).is_dir()
     with pytest.raises(
-        InputError, match="unknown study 'nope'.*horizon, monte_carlo, monte-carlo-7, trap-search"
+        InputError, match="unknown study 'nope'.*horizon, monte_carlo, plan-quality"
     ):
         studies.registry.get("nope")
 

@@ -9,6 +9,10 @@ its tables by key. Every run is a :class:`~trajopt.runs.RunSpec` run by the one 
 * :func:`horizon_study` (:mod:`~trajopt.studies.horizon`): what a longer horizon buys;
 * :func:`monte_carlo` (:mod:`~trajopt.studies.monte_carlo`): convex MPC against IPOPT from many
   initial conditions (families: :mod:`trajopt.runs.initial`);
+* :func:`plan_quality` (:mod:`~trajopt.studies.plan_quality`): every method's plan from the
+  same states, scored on the true objective of (H);
+* :func:`time_to_formation` (:mod:`~trajopt.studies.formation_time`): steps and controller time
+  to bearing error 1e-3 and 1e-6;
 * :func:`monte_carlo_7` (:mod:`~trajopt.studies.monte_carlo_7`): the same with seven agents
   on 50 targets (stored);
 * :func:`trap_search` (:mod:`~trajopt.studies.traps`): starts where IPOPT fails and the convex
@@ -36,6 +40,7 @@ from trajopt.runs.initial import (
 )
 from trajopt.studies.common import COLORS, COLUMN_FORMATS, MARKERS, Method, run_study
 from trajopt.studies.config import StudyConfig, StudySettings
+from trajopt.studies.formation_time import FormationTimeSettings, time_to_formation
 from trajopt.studies.horizon import (
     HORIZON_RUN_COLUMNS,
     HORIZON_STEP_CAPS,
@@ -67,6 +72,7 @@ from trajopt.studies.outcomes import (
     outcome,
     succeeded,
 )
+from trajopt.studies.plan_quality import PlanQualitySettings, plan_quality
 from trajopt.studies.registry import STUDIES
 from trajopt.studies.result import FigureSpec, StudyResult
 from trajopt.studies.traps import TRAP_FAMILIES, TrapSettings, trap_search, trap_search_report
@@ -97,8 +103,10 @@ __all__ = [
     "SUCCESS_TOL",
     "Disagreement",
     "FigureSpec",
+    "FormationTimeSettings",
     "HorizonSettings",
     "Method",
+    "PlanQualitySettings",
     "MonteCarlo7Settings",
     "MonteCarloSettings",
     "RunRecord",
@@ -124,9 +132,11 @@ __all__ = [
     "near_collinear_positions",
     "near_pi_rotations",
     "outcome",
+    "plan_quality",
     "random_axes",
     "run_study",
     "succeeded",
+    "time_to_formation",
     "trap_search",
     "trap_search_report",
 ]

@@ -6,7 +6,7 @@ when it runs.
 
 Examples
 --------
->>> sorted(STUDIES)[:2]
+>>> list(STUDIES)[:2]
 ['horizon', 'monte_carlo']
 >>> get("horizon").__name__
 'horizon_study'
@@ -53,6 +53,16 @@ STUDIES: dict[str, StudyEntry] = {
             "monte_carlo",
             "trajopt.studies.monte_carlo:monte_carlo",
             "convex MPC against IPOPT from many initial conditions: success, stalls",
+        ),
+        StudyEntry(
+            "plan-quality",
+            "trajopt.studies.plan_quality:plan_quality",
+            "every method's plan from the same states, scored on the true (H) objective",
+        ),
+        StudyEntry(
+            "time-to-formation",
+            "trajopt.studies.formation_time:time_to_formation",
+            "steps and controller time to bearing error 1e-3 and 1e-6 per method and horizon",
         ),
         StudyEntry(
             "monte-carlo-7",
