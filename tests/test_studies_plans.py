@@ -136,3 +136,29 @@ def test_plan_quality_needs_ipopt_for_its_reference_loop(tmp_path):
     kept = plan_quality(StudyConfig(quick=True, jobs=1, controllers=("ipopt",)), tmp_path)
     assert {r[1] for r in kept.table("plan_quality").rows} == {"hold still", "ipopt",
                                                               "ipopt starts=3"}  # fmt: skip
+
+
+def test_compare_prints_the_studys_times_to_formation(tmp_path, capsys):
+    """``trajopt compare`` has the time-to-formation columns, with the study's definition."""
+    import csv
+
+    from trajopt.cli import main
+
+    rc = main(["compare", "--scenario", "random-rigid-4", "--controllers", "gradient,mpc",
+               "--horizon", "1", "--steps", "80", "--out", str(tmp_path)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert rc == 0
+    lines = [ln.split() for ln in out.splitlines()]
+    header = next(ln for ln in lines if ln[:1] == ["controller"])
+    assert "1e-3" in " ".join(header) and header.count("s") == 2  # "s to 1e-3", "s to 1e-6"
+    with open(tmp_path / "compare.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    mpc = next(ln for ln in lines if ln[:1] == ["mpc__H1"])
+    row = next(r for r in rows if r["controller"] == "mpc")
+    rec = _rec(
+        steps_to_1e_3=int(row["steps_to_1e_3"]),
+        solve_s_to_1e_3=float(row["solve_s_to_1e_3"]),
+        first_step_s=float(row["first_step_s"]),
+        median_step_s=float(row["median_step_s"]),
+    )
+    assert float(mpc[6]) == pytest.approx(time_to(rec, 1e-3), rel=5e-3)  # printed to 3 digits

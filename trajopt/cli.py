@@ -175,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         "compare",
         help="several controllers on one scenario",
         description="Run several controllers on the same scenario; print one table (steps and "
-        "controller time to bearing error 1e-3 and 1e-6, cost, step time) and, with --out, "
+        "controller time to bearing error 1e-3 and 1e-6, as in the time-to-formation study: step "
+        "0, which holds one-off set-up, counted at the median step time; cost, step time) and, "
+        "with --out, "
         "write compare.csv (every field of every run), one trajectory file per controller and "
         "one figure set. --horizon applies to the controllers that take one (mpc, ipopt).",
     )
@@ -487,8 +489,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
             )
     rep = scenario.rigidity()
     print(f"scenario {scenario.name}: n = {scenario.n}, m = {scenario.m}; {rep.summary()}")
-    header = ("controller", "steps", "stop", "final err", "to 1e-3", "to 1e-6", "s to 1e-6",
-              "energy", "cost", "med ms", "fail")  # fmt: skip
+    from trajopt.studies.formation_time import time_to
+
+    header = ("controller", "steps", "stop", "final err", "to 1e-3", "to 1e-6", "s to 1e-3",
+              "s to 1e-6", "energy", "cost", "med ms", "fail")  # fmt: skip
     table = [header]
     for name, r in zip(short, records, strict=True):
         if not r.ok:
@@ -503,7 +507,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 _fmt(r.final_error, ".2e"),
                 _fmt(r.steps_to_1e_3),
                 _fmt(r.steps_to_1e_6),
-                _fmt(r.solve_s_to_1e_6, ".3g"),
+                _fmt(time_to(r, 1e-3), ".3g"),
+                _fmt(time_to(r, 1e-6), ".3g"),
                 _fmt(r.energy, ".4g"),
                 _fmt(r.total_cost, ".4g"),
                 "-" if med is None else f"{med * 1e3:.3g}",
