@@ -174,7 +174,7 @@ def monte_carlo_7_report(cfg: Any, out_dir: str | Path | None = None) -> StudyRe
     one, else the quick design run now (:func:`~trajopt.studies.stored.stored_or_quick`)."""
     return stored_or_quick(
         "monte-carlo-7", monte_carlo_7, present_monte_carlo_7, cfg, out_dir, COMMAND,
-        "30 to 60 minutes",
+        "30 minutes with one job, 45 with dmpc",
     )  # fmt: skip
 
 

@@ -167,7 +167,7 @@ def stored_or_quick(
     result.text.insert(
         0,
         f"No stored full result ({where}): this is the quick design, run now. The full study "
-        f"runs outside the report: `{command}` (about {minutes} on 2 cores; resumable).",
+        f"runs outside the report: `{command}` (about {minutes}; resumable).",
     )
     return result
 

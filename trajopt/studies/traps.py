@@ -599,5 +599,11 @@ def trap_search_report(cfg: Any, out_dir: str | Path | None = None) -> StudyResu
     from trajopt.studies.trap_report import present_trap_search
 
     return stored_or_quick(
-        STUDY, trap_search, present_trap_search, cfg, out_dir, COMMAND, "50 to 70 minutes"
+        STUDY,
+        trap_search,
+        present_trap_search,
+        cfg,
+        out_dir,
+        COMMAND,
+        "40 to 60 minutes with one job",
     )
