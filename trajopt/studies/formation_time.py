@@ -467,7 +467,7 @@ def time_to_formation(cfg: Any, out_dir: str | Path | None = None, **overrides: 
                 "Steps (left) and controller time (right) to bearing error 1e-6 against the "
                 "horizon: median over the starts that reached it (marker) and their range (bar). "
                 "greedy and the trust-radius rows are drawn at their horizon.",
-                size=(6.5, 3.4),
+                size=(6.5, 2.8),
             )
         )
     scen = ", ".join(f"{n}({s})" for n, s in settings.scenarios)

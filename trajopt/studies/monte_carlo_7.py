@@ -72,7 +72,7 @@ class MonteCarlo7Settings:
     def make(cls, cfg: Any, **overrides: Any) -> MonteCarlo7Settings:
         base: dict[str, Any] = {"seed": int(getattr(cfg, "seed", 0))}
         if getattr(cfg, "quick", False):
-            base |= {"targets": 2, "horizons": (5,), "steps": 80}
+            base |= {"targets": 1, "horizons": (5,), "steps": 80}
         base.update(overrides)
         return cls(**base)
 
@@ -121,7 +121,7 @@ def monte_carlo_7(cfg: Any, out_dir: str | Path | None = None, **overrides: Any)
 
     Parameters
     ----------
-    cfg : a :class:`~trajopt.studies.config.StudySettings` (``quick``: 2 targets, H = 5)
+    cfg : a :class:`~trajopt.studies.config.StudySettings` (``quick``: 1 target, H = 5)
     out_dir : run files and the archive in ``out_dir/studies/monte-carlo-7/{full,quick}``
     **overrides : fields of :class:`MonteCarlo7Settings`
 
