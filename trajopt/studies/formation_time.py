@@ -335,8 +335,9 @@ def formation_time_findings(
             best = min(faster, key=lambda s: s[3])
             out.append(
                 f"The trust radius changes the ranking at H = {h}: with the default ConvexMPC "
-                f"needs more controller time than IPOPT (median {_s(base[3])} against "
-                f"{ip[3]:.3g} s), with {best[0].split(' ', 2)[-1]} less ({best[3]:.3g} s)."
+                f"needs more controller time than IPOPT (median {_s(base[3])} and "
+                f"{_n(base[2])} steps against {ip[3]:.3g} s and {_n(ip[2])} steps), with "
+                f"{best[0].split(' ', 2)[-1]} less ({best[3]:.3g} s, {_n(best[2])} steps)."
             )
         else:
             out.append(
@@ -348,6 +349,10 @@ def formation_time_findings(
 
 def _s(x: float | None) -> str:
     return "never" if x is None else f"{x:.3g} s"
+
+
+def _n(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3g}"
 
 
 def draw_formation_time(runs, methods: Sequence[Method], settings: FormationTimeSettings):
