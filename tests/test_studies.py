@@ -252,31 +252,26 @@ def test_horizon_study_structure_and_resume(tmp_path):
     assert len(res.figures) == 1
     runs = res.table("horizon_runs")
     rows = {r[1]: dict(zip(runs.columns, r, strict=True)) for r in runs.rows}
-    assert set(rows) == {"greedy", "mpc", "ipopt"}  # the paper's law runs beside them
-    assert rows["greedy"]["H"] is None
+    assert set(rows) == {"mpc", "ipopt"}
     for r in rows.values():
-        assert r["scenario"] == "random-rigid-4 s0" and r["H"] in (1, None)
-        assert r["steps run"] == 3
+        assert r["scenario"] == "random-rigid-4 s0" and r["H"] == 1 and r["steps run"] == 3
         assert r["status"] == "ok" and 0 < r["energy"] < r["total cost"]
         assert r["median step [ms]"] > 0 and r["worst step [ms]"] >= r["median step [ms]"]
     assert rows["mpc"]["max lift rank"] is not None  # ConvexMPC reports its lifts
     assert rows["ipopt"]["max lift rank"] is None  # no lift in the nonconvex MPC
-    assert res.summary["computed"] == 3 and res.summary["skipped"] == 0
-    summary = {(r[0], r[1]): r for r in res.table("horizon_summary").rows}
-    assert set(summary) == {("greedy", None), ("mpc", 1), ("ipopt", 1)}
+    assert res.summary["computed"] == 2 and res.summary["skipped"] == 0
     study = tmp_path / "studies" / "horizon"
     assert (study / "runs" / "random-rigid-4__s0__mpc__H1.json").is_file()
     with (study / "runs.csv").open(newline="") as fh:
         every = list(csv.DictReader(fh))
     assert [r["id"] for r in every] == [
-        "random-rigid-4__s0__greedy",
         "random-rigid-4__s0__mpc__H1",
         "random-rigid-4__s0__ipopt__H1",
     ]
     assert float(every[0]["first_step_s"]) > 0 and int(every[0]["steps"]) == 3
 
     again = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
-    assert again.summary["computed"] == 0 and again.summary["skipped"] == 3
+    assert again.summary["computed"] == 0 and again.summary["skipped"] == 2
     assert again.table("horizon_runs").rows == runs.rows
 
     # a stored run computed by other library code is recomputed, never reused
@@ -286,7 +281,7 @@ def test_horizon_study_structure_and_resume(tmp_path):
     rec["spec"]["code"] = "0123456789abcdef"
     path.write_text(json.dumps(rec))
     third = studies.horizon_study(cfg, out_dir=tmp_path, **kw)
-    assert third.summary["computed"] == 1 and third.summary["skipped"] == 2
+    assert third.summary["computed"] == 1 and third.summary["skipped"] == 1
     assert json.loads(path.read_text())["spec"]["code"] == studies.code_fingerprint()
 
 

@@ -46,7 +46,7 @@ def draw_horizon(
                             for r in ok
                             if (r.spec.scenario, r.spec.seed, r.spec.controller) == (name, seed, m)
                         ),
-                        key=lambda r: r.spec.horizon or 1,
+                        key=lambda r: r.spec.horizon,
                     )
                     ys_all = [
                         r.steps_run
@@ -54,8 +54,7 @@ def draw_horizon(
                         else getattr(r, key)
                         for r in rs
                     ]
-                    # a one-step law without a horizon (greedy) is drawn at H = 1
-                    keep = [(r.spec.horizon or 1, y, r) for r, y in zip(rs, ys_all, strict=True)]
+                    keep = [(r.spec.horizon, y, r) for r, y in zip(rs, ys_all, strict=True)]
                     keep = [(x, y, r) for x, y, r in keep if y is not None]
                     if not keep:
                         continue
@@ -63,15 +62,13 @@ def draw_horizon(
                     ys = [y for _, y, _ in keep]
                     color = COLORS.get(m, "k")
                     marker = MARKERS[k % len(MARKERS)]
-                    one_step = all(r.spec.horizon is None for _, _, r in keep)
                     ax.plot(
                         xs,
                         ys,
                         marker=marker,
                         color=color,
                         lw=1.2,
-                        ms=8 if one_step else 4,  # a ring: visible around an mpc H=1 point
-                        mfc="none" if one_step else color,
+                        ms=4,
                         label=f"{m}, {name} s{seed}",
                     )
                     late = [(x, y) for x, y, r in keep if r.steps_to_1e_6 is None]

@@ -5,9 +5,7 @@ closed-loop run per controller on the exact plant, stopped once the bearing erro
 ``stop_tol`` or at the step cap of its H. Per run (:class:`~trajopt.runs.RunRecord`): the
 closed-loop total cost and energy of eq. (17), the steps and the controller time to bearing error
 1e-6, the time per step (step 0 left out: it includes one-off set-up), and for ConvexMPC the
-tightness of its lifted plans. The paper's greedy law (one step, no horizon) runs once per
-scenario beside them as the reference (its row has no H; it is drawn at H = 1), and ConvexMPC at
-H = 1 is its own row.
+tightness of its lifted plans.
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from trajopt.provenance import code_fingerprint
-from trajopt.runs import HORIZON_CONTROLLERS, RunRecord, RunSpec
+from trajopt.runs import RunRecord, RunSpec
 from trajopt.studies.common import Method, allowed, fmax, median, ms, run_study, table, tol_text
 from trajopt.studies.config import jobs_of, study_dir
 from trajopt.studies.figures import draw_horizon
@@ -37,7 +35,7 @@ __all__ = [
 
 #: Step caps of the full horizon study by horizon (the runs stop earlier at ``stop_tol``).
 HORIZON_STEP_CAPS = ((3, 300), (10, 200), (10**9, 150))
-_NAMES = {"mpc": "ConvexMPC", "ipopt": "IpoptMPC", "greedy": "the greedy law"}
+_NAMES = {"mpc": "ConvexMPC", "ipopt": "IpoptMPC"}
 
 
 @dataclass(frozen=True)
@@ -49,7 +47,7 @@ class HorizonSettings:
 
     horizons: tuple[int, ...]
     scenarios: tuple[tuple[str, int], ...]
-    methods: tuple[str, ...] = ("greedy", "mpc", "ipopt")
+    methods: tuple[str, ...] = ("mpc", "ipopt")
     caps: tuple[tuple[int, int], ...] = HORIZON_STEP_CAPS
     stop_tol: float = 1e-8
 
@@ -83,21 +81,19 @@ class HorizonSettings:
         return next(cap for h, cap in self.caps if horizon <= h)
 
     def specs(self, methods: Sequence[str]) -> list[RunSpec]:
-        """Every run of the grid (scenario, controller, H), with this code's fingerprint; a
-        controller without a horizon (greedy, the paper's one-step law) runs once per scenario,
-        with the step cap of H = 1."""
+        """Every run of the grid (scenario, controller, H), with this code's fingerprint."""
         code = code_fingerprint()
         return [
             Method(m, m, h).spec(
                 scenario=name,
                 seed=seed,
-                steps=self.steps_for(1 if h is None else h),
+                steps=self.steps_for(h),
                 stop_tol=self.stop_tol,
                 code=code,
             )
             for name, seed in self.scenarios
             for m in methods
-            for h in (self.horizons if m in HORIZON_CONTROLLERS else (None,))
+            for h in self.horizons
         ]
 
     def caps_text(self) -> str:
@@ -177,19 +173,17 @@ def _run_row(r: RunRecord) -> list[Any]:
 
 
 def _of(records: Sequence[RunRecord], controller: str, horizon: int | None = None):
-    """The runs of ``controller`` (at ``horizon``; a controller without one: all its runs)."""
     return [
         r
         for r in records
-        if r.spec.controller == controller
-        and (horizon is None or r.spec.horizon is None or r.spec.horizon == horizon)
+        if r.spec.controller == controller and (horizon is None or r.spec.horizon == horizon)
     ]
 
 
 def _summary_rows(records: Sequence[RunRecord], methods: Sequence[str], horizons) -> list:
     rows = []
     for m in methods:
-        for h in horizons if m in HORIZON_CONTROLLERS else (None,):
+        for h in horizons:
             rs = _of(records, m, h)
             ok = [r for r in rs if r.ok]
             reached = [r for r in ok if r.steps_to_1e_6 is not None]
@@ -248,8 +242,6 @@ def horizon_findings(
     out = ["Bearing error 1e-6 was reached by " + " and by ".join(reach) + "."]
     best = []
     for m in methods:
-        if m not in HORIZON_CONTROLLERS:
-            continue
         per_h = [
             (median(r.steps_to_1e_6 for r in _of(records, m, h) if r.ok), h)
             for h in settings.horizons
@@ -264,8 +256,6 @@ def horizon_findings(
         lo, hi = min(settings.horizons), max(settings.horizons)
         times = []
         for m in methods:
-            if m not in HORIZON_CONTROLLERS:
-                continue
             a = median(r.median_step_s for r in _of(records, m, lo) if r.ok)
             b = median(r.median_step_s for r in _of(records, m, hi) if r.ok)
             if a is not None and b is not None:
