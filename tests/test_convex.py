@@ -78,11 +78,11 @@ def test_reference_program_is_dpp():
     assert c.program.prob.is_dcp(dpp=True)
 
 
-def test_greedy_is_the_one_stage_mpc():
-    """API check, not evidence: GreedyRelaxation is a named ConvexMPC(horizon=1) (it passes
-    horizon=1 to ConvexMPC), so the two give identical inputs."""
+def test_greedy_is_the_one_stage_mpc_with_the_papers_alignment():
+    """API check, not evidence: GreedyRelaxation is a named ConvexMPC(horizon=1) with the
+    paper's alignment term (alignment_margin=1), so the two give identical inputs."""
     sc = S.paper_rigid(2)
-    g, m = GreedyRelaxation(), ConvexMPC(horizon=1)
+    g, m = GreedyRelaxation(), ConvexMPC(horizon=1, alignment_margin=1.0)
     tg = simulate(sc, g, steps=5)
     tm = simulate(sc, m, steps=5)
     np.testing.assert_allclose(tg.v, tm.v, atol=1e-7)
@@ -220,10 +220,10 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
 
 
 @pytest.mark.parametrize(
-    "cls, budget", [(GreedyRelaxation, 300), (lambda: ConvexMPC(horizon=5), 150)]
+    "cls, budget", [(GreedyRelaxation, 300), (lambda: ConvexMPC(horizon=5), 80)]
 )
 def test_converges_on_paper_rigid(cls, budget):
-    """Greedy needs 218 steps, H = 5 about 91-111 (measured): both within their budget."""
+    """Greedy needs 210 steps, H = 5 50 (measured): both within their budget."""
     tr = simulate(S.paper_rigid(0), cls(), steps=budget, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
     assert tr.steps_to(1e-6) is not None
@@ -318,9 +318,9 @@ def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
 def test_long_horizon_converges_faster_than_greedy():
     """On paper_rigid(1) (stated scenario), H = 5 reaches 1e-6 in fewer steps than H = 1.
 
-    It does not spend less energy: measured 0.234 against 0.197 (W = 0.01 I weighs the bearing
-    error 100 times more than the energy, so the longer horizon buys speed, 74 against 129 steps,
-    with about 19% more energy; see the horizon study in comparison.pdf).
+    It does not spend less energy: measured 0.271 against 0.197 (W = 0.01 I weighs the bearing
+    error 100 times more than the energy, so the longer horizon buys speed, 53 against 132 steps,
+    with about 38% more energy; see the horizon study in comparison.pdf).
     """
     sc = S.paper_rigid(1)
     t1 = simulate(sc, ConvexMPC(horizon=1), steps=300, stop_tol=1e-7)

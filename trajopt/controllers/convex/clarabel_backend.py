@@ -390,6 +390,8 @@ class ClarabelBackend:
         self.const = 0.0
         self._D: Array | None = None  # last residual data D (H, m, 3, L) and r (H, m, 3)
         self._r: Array | None = None
+        self._xbar = np.zeros(nx)  # the point the solver's deviations are taken from
+        self._q_dev, self._b_dev = self.q, self.b
 
     # ------------------------------------------------------------------ data
     def P_matrix(self) -> sp.csc_matrix:
@@ -464,8 +466,9 @@ class ClarabelBackend:
         ang = np.full((H, n), -self.cos_floor)
         ang[1:] -= d.t[1:]
         b[rows["ang"].ravel()] = ang.ravel()
-        b[rows["trust"][0].ravel()] = (d.rho + d.pbar).ravel()
-        b[rows["trust"][1].ravel()] = (d.rho - d.pbar).ravel()
+        rho = d.rho[:, None, None]
+        b[rows["trust"][0].ravel()] = (rho + d.pbar).ravel()
+        b[rows["trust"][1].ravel()] = (rho - d.pbar).ravel()
         if self.npairs:
             b[rows["sep"]] = -d.dsafe[None, :]
         self.b = b
@@ -486,6 +489,19 @@ class ClarabelBackend:
             self.const = 0.5 * float(np.sum(d.r * d.r))
         self.P_data = self._P.fill(p_vals)
         self.q = q
+        self._deviations(d)
+
+    def _deviations(self, d: StepData) -> None:
+        """The solver works in deviations ``dx = x - xbar`` from the nominal point ``xbar``
+        (nominal attitudes, positions and inputs, least separation slacks): ``q + P xbar`` and
+        ``b - A xbar``. Its objective is then the change from the nominal, free of the alignment's
+        large constant (about ``-m H``), so that its relative gap tolerance is relative to what
+        the step can still gain."""
+        xbar = self.assemble(Plan(v=d.vbar, omega=d.c / self.eps, p=d.pbar, X=d.R[1:]))
+        Pu = self.P_matrix()
+        self._xbar = xbar
+        self._q_dev = self.q + Pu @ xbar + Pu.T @ xbar - Pu.diagonal() * xbar
+        self._b_dev = self.b - self.A_matrix() @ xbar
 
     # ------------------------------------------------------------------ solve
     def solve(self, settings: Mapping[str, Any]) -> Attempt:
@@ -512,12 +528,14 @@ class ClarabelBackend:
             if fresh:
                 self._solver = None
                 self._solver = clarabel.DefaultSolver(
-                    self.P_matrix(), self.q, self.A_matrix(), self.b, self.cones, st
+                    self.P_matrix(), self._q_dev, self.A_matrix(), self._b_dev, self.cones, st
                 )
             elif st is not None:
-                self._solver.update(P=self.P_data, q=self.q, A=self.A_data, b=self.b, settings=st)
+                self._solver.update(
+                    P=self.P_data, q=self._q_dev, A=self.A_data, b=self._b_dev, settings=st
+                )
             else:
-                self._solver.update(P=self.P_data, q=self.q, A=self.A_data, b=self.b)
+                self._solver.update(P=self.P_data, q=self._q_dev, A=self.A_data, b=self._b_dev)
             self._opts = opts
             sol = self._solver.solve()
         except BaseException as exc:  # a Rust panic surfaces as pyo3's PanicException
@@ -531,7 +549,7 @@ class ClarabelBackend:
         status = STATUS_MAP.get(word, "solver_error")
         plan = objective = None
         if status in ("optimal", "optimal_inaccurate"):
-            x = np.asarray(sol.x, dtype=float)
+            x = self._xbar + np.asarray(sol.x, dtype=float)
             plan = self.plan_of(x)
             objective = self._objective_x(x)
         return Attempt(

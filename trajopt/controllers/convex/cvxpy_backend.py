@@ -147,7 +147,7 @@ class CvxpyBackend:
                 cons.append(p[k, sl] == prev + step)
         # trust region of the sequential linearisation: stay near the nominal positions
         par["pbar"] = cp.Parameter(H * 3 * n)
-        par["rho"] = cp.Parameter(nonneg=True)
+        par["rho"] = cp.Parameter(H * 3 * n, nonneg=True)
         cons.append(cp.abs(cp.vec(p, order="C") - par["pbar"]) <= par["rho"])
         # separation, convex and conservative (gbar^T (p_i - p_j) <= |p_i - p_j|), exact penalty
         pairs = s.pairs
@@ -212,7 +212,7 @@ class CvxpyBackend:
         par = self.params
         par["p0"].value = d.p0.reshape(-1)
         par["pbar"].value = d.pbar.reshape(-1)
-        par["rho"].value = d.rho
+        par["rho"].value = np.repeat(d.rho, 3 * self.spec.n)
         par["R"].set(d.R)
         par["c"].set(d.c)
         par["t"].set(d.t)

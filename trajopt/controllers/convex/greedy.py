@@ -18,8 +18,9 @@ class GreedyRelaxation(ConvexMPC):
     ``Z(k+1) = Z(k) + eps A^dagger(hat(omega))`` is infeasible for almost every ``omega != 0``).
     The printed law has no position term besides the energy, so it would never move the agents
     (``v = 0`` is optimal); the Gauss-Newton bearing model in the positions is added, with its
-    attitude coupling. The result is ``ConvexMPC(horizon=1)`` without a terminal cost
-    (``docs/formulation.md`` section 9 lists each deviation from eq. (19)).
+    attitude coupling. The result is ``ConvexMPC(horizon=1, alignment_margin=1)`` without a
+    terminal cost: the paper's alignment term as printed (``docs/formulation.md`` section 9 lists
+    each deviation from eq. (19)).
 
     Parameters
     ----------
@@ -51,6 +52,7 @@ class GreedyRelaxation(ConvexMPC):
             bearing_model=bearing_model,
             solver_options=solver_options,
             backend=backend,
+            alignment_margin=1.0,
         )
 
 

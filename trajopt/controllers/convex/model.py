@@ -63,6 +63,8 @@ class ProgramSpec:
     terminal: str | None = None
     fix_positions: bool = False
     separation_penalty: float = SEPARATION_PENALTY
+    alignment_margin: float = 1.0
+    tight_margins: bool = False
 
     @property
     def m(self) -> int:
@@ -87,6 +89,8 @@ class ProgramSpec:
             self.terminal,
             self.fix_positions,
             self.separation_penalty,
+            self.alignment_margin,
+            self.tight_margins,
         )
 
 
@@ -101,12 +105,13 @@ class StepData:
     of stages 1..H (:func:`bearing_model_data`, neighbours folded in for ``coupling="agent"``);
     ``gq (H, q, 3)`` separation directions, ``dsafe (q,)`` the separation radii of the guarded
     pairs (:meth:`trajopt.controllers.horizon.HorizonProblem.radii`); ``LM (3m, 3m)``
-    factor of the terminal cost (``None`` without one); ``rho`` the position trust radius.
+    factor of the terminal cost (``None`` without one); ``rho (H,)`` the position trust radius of
+    each stage.
     """
 
     p0: Array
     pbar: Array
-    rho: float
+    rho: Array
     R: Array
     c: Array
     t: Array
@@ -195,7 +200,13 @@ def vee_of_rt(R: Array) -> Array:
 
 
 def bearing_model_data(
-    model: str, P: Array, R: Array, edges: NDArray[np.int_], desired: Array, n: int
+    model: str,
+    P: Array,
+    R: Array,
+    edges: NDArray[np.int_],
+    desired: Array,
+    n: int,
+    margin: float | Array = 1.0,
 ) -> tuple[Array, Array, Array, Array]:
     """Data of the convex bearing model per stage (``docs/formulation.md``, section 10.2).
 
@@ -204,10 +215,16 @@ def bearing_model_data(
     ``gbar, dbar`` the nominal directions and lengths, ``bbar = Rbar_i^T gbar``,
     ``rbar = b* - bbar`` and ``J = Rbar_i^T P(gbar) / dbar`` (so ``J (pbar_i - pbar_j) = 0``):
 
-    * ``"coupled"`` (default): the paper's alignment ``-<gbar b*^T, X_i>`` (eq. (11)), linear in
-      X, plus the Gauss-Newton model of the residual in tangent coordinates,
-      ``1/2 |rbar - J dp - hat(bbar) dtheta|^2`` with ``dtheta = vee(Rbar_i^T X_i)``, minus its
-      linear term in ``dtheta`` (the alignment already carries that gradient);
+    * ``"coupled"`` (default): the alignment ``-<gbar (rbar + margin bbar)^T, X_i>``, linear in
+      X (at ``margin = 1`` the paper's ``-<gbar b*^T, X_i>``, eq. (11)), plus the Gauss-Newton
+      model of the residual in tangent coordinates, ``1/2 |rbar - J dp - hat(bbar) dtheta|^2``
+      with ``dtheta = vee(Rbar_i^T X_i)``, minus its linear term in ``dtheta`` (the alignment
+      already carries that gradient). ``margin`` does not change the gradient at the nominal
+      (``<gbar bbar^T, Rbar hat(w)> = 0``); it scales the curvature that the LMI lends the
+      alignment, which the Gauss-Newton term already counts: at ``margin = 0`` the model's
+      curvature along SO(3) is the bearing cost's own, and ``margin > 0`` keeps a linear push to
+      the boundary of conv(SO(3)) so that the lift stays tight (``docs/formulation.md`` 10.7).
+      ``margin`` is one number or one per stage and agent ``(H, n)`` (:func:`tight_margins`);
     * ``"joint"``: Gauss-Newton in X itself, ``1/2 |b* - X_i^T gbar - J dp|^2``;
     * ``"split"``: alignment for X, Gauss-Newton ``1/2 |rbar - J dp|^2`` for p, no coupling.
 
@@ -222,7 +239,11 @@ def bearing_model_data(
     bbar = np.einsum("keba,keb->kea", Ri, g)
     H, m = g.shape[:2]
     C = np.zeros((H, n, 3, 3))  # alignment cost matrices of eq. (11)
-    np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * desired[None, :, None, :])
+    target = desired[None]
+    if model == "coupled":  # margin per stage and measuring agent (H, n), or one number
+        mu = np.broadcast_to(np.asarray(margin, dtype=float), (H, n))[:, edges[:, 0]]
+        target = desired[None] - (1.0 - mu)[..., None] * bbar
+    np.add.at(C, (slice(None), edges[:, 0]), g[..., :, None] * target[..., None, :])
     lin = -C.reshape(H, n, 9)
     K = np.zeros((H, m, 3, 9))
     r = desired - bbar
@@ -242,6 +263,54 @@ def bearing_model_data(
     return lin, J, K, r
 
 
+def tight_margins(
+    P: Array, R: Array, edges: NDArray[np.int_], desired: Array, n: int, floor: float
+) -> Array:
+    """Alignment margins ``mu (H, n)`` that keep the lift tight: the smallest ``mu`` in
+    ``[floor, 1]`` per stage and agent for which the nominal attitude maximises the alignment's
+    linear term over conv(SO(3)) with the margin the target has at ``mu = floor``.
+
+    In the nominal body frame the linear term is ``<Rbar (Rr + mu B), X>``, ``Rr = sum_e bbar
+    rbar^T``, ``B = sum_e bbar bbar^T`` over the agent's edges. ``Q = I`` maximises ``tr(S Q)``
+    over SO(3), for ``S`` symmetric, iff the two smallest eigenvalues of ``S`` sum to at least 0;
+    with ``S(mu) = sym(Rr) + mu B`` that sum grows with ``mu`` (``B >= 0``). At the target ``Rr =
+    0`` and ``mu = floor`` leaves ``floor (l1 + l2)(B)``; elsewhere ``mu`` is raised until ``S(mu)``
+    keeps that much (bisection), up to 1 (the paper's alignment, Lemma 1 at a stationary point).
+    ``P (H, n, 3)``, ``R (H, n, 3, 3)``: nominal positions and attitudes of the stages.
+    """
+    H = P.shape[0]
+    if floor >= 1.0:
+        return np.ones((H, n))
+    # below, "need" is what the target keeps at mu = floor; where even mu = 1 keeps less (a
+    # stationary point off the target, or fewer than three independent bearings) mu = 1
+    g, _ = relative_directions(P, edges)
+    Ri = R[:, edges[:, 0]]
+    bbar = np.einsum("keba,keb->kea", Ri, g)
+    Rr = np.zeros((H, n, 3, 3))
+    B = np.zeros((H, n, 3, 3))
+    np.add.at(Rr, (slice(None), edges[:, 0]), bbar[..., :, None] * (desired - bbar)[..., None, :])
+    np.add.at(B, (slice(None), edges[:, 0]), bbar[..., :, None] * bbar[..., None, :])
+    S0 = 0.5 * (Rr + np.swapaxes(Rr, -1, -2))
+    lam_b = np.linalg.eigvalsh(B)
+    need = floor * (lam_b[..., 0] + lam_b[..., 1])
+
+    def slack(mu: Array) -> Array:
+        lam = np.linalg.eigvalsh(S0 + mu[..., None, None] * B)
+        return lam[..., 0] + lam[..., 1] - need
+
+    lo = np.full((H, n), float(floor))
+    hi = np.ones((H, n))
+    need = np.minimum(need, need + slack(hi))  # never more than mu = 1 reaches
+    done = slack(lo) >= 0
+    hi[done] = lo[done]
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        ok = slack(mid) >= 0
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid)
+    return hi
+
+
 def step_data(
     spec: ProgramSpec,
     desired: Array,
@@ -249,7 +318,7 @@ def step_data(
     P: Array,
     R: Array,
     vbar: Array,
-    rho: float,
+    rho: Array | float,
     dsafe: Array,
     terminal_matrix: Callable[[Array, Array], Array | None] | None = None,
 ) -> StepData:
@@ -262,7 +331,12 @@ def step_data(
     eps = spec.eps
     Rk, Rk1 = R[:-1], R[1:]  # stage k and k + 1
     rel = np.swapaxes(Rk, -1, -2) @ Rk1
-    lin, J, K, r = bearing_model_data(spec.bearing_model, P[1:], R[1:], spec.edges, desired, spec.n)
+    margin: float | Array = spec.alignment_margin
+    if spec.bearing_model == "coupled" and spec.tight_margins:
+        margin = tight_margins(P[1:], R[1:], spec.edges, desired, spec.n, spec.alignment_margin)
+    lin, J, K, r = bearing_model_data(
+        spec.bearing_model, P[1:], R[1:], spec.edges, desired, spec.n, margin
+    )
     if spec.coupling == "agent":  # fold the held neighbour into the residual
         r = r + np.einsum("keab,keb->kea", J, P[1:][:, spec.edges[:, 1]])
     pairs = spec.pairs
@@ -281,7 +355,7 @@ def step_data(
     return StepData(
         p0=np.asarray(positions, dtype=float),
         pbar=P[1:],
-        rho=float(rho),
+        rho=np.broadcast_to(np.asarray(rho, dtype=float), (spec.horizon,)).copy(),
         R=R,
         c=vee(rel),
         t=np.trace(rel, axis1=-2, axis2=-1),
@@ -341,6 +415,7 @@ __all__ = [
     "separation_price",
     "separation_slack",
     "step_data",
+    "tight_margins",
     "tightness",
     "vee_of_rt",
 ]

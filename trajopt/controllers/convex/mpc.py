@@ -1,19 +1,22 @@
 """ConvexMPC: the horizon MPC in the lifted space with the conv(SO(3)) LMI (paper Section IV).
 
-At every step one convex program (one sequential-convex-programming iteration) about a nominal
-trajectory, the previous plan shifted by one stage and rolled out on the exact plant; each
-agent's attitude at each stage is a point ``X = A(Z)`` of conv(SO(3)) with ``Z >= 0, tr Z = 1``
-(eqs. (26)-(29)). Per stage and agent (``docs/formulation.md`` section 10):
+At every step one convex program (one sequential-convex-programming iteration, or more with
+``scp_iterations``) about a nominal trajectory, the previous plan shifted by one stage and rolled
+out on the exact plant; each agent's attitude at each stage is a point ``X = A(Z)`` of
+conv(SO(3)) with ``Z >= 0, tr Z = 1`` (eqs. (26)-(29)). Per stage and agent
+(``docs/formulation.md`` section 10):
 
 * attitude dynamics in chordal (tangent-space) form, the linearisation of
   ``vee(X_k^T X_{k+1}) = eps omega_k``, and a per-step trust region on ``tr(X_k^T X_{k+1})``
   (without it the chordal model lets X jump to a rotation by pi at no cost in omega);
 * position dynamics ``p_{k+1} = p_k + eps R_k v_k`` linearised in ``(R_k, v_k)``;
 * the bearing term of eq. (17) as a convex model (:func:`~.model.bearing_model_data`), by default
-  the paper's alignment ``-<gbar b*^T, X>`` (eq. (11)) plus a Gauss-Newton model of the residual
-  that couples the attitude and position corrections;
-* energy and box bounds; a position trust region; separation rows with an exact penalty; an
-  optional LQR terminal cost.
+  an alignment term about the residual, ``-<gbar (rbar + mu bbar)^T, X>`` (eq. (11) at
+  ``mu = 1``), plus a Gauss-Newton model of the residual that couples the attitude and position
+  corrections;
+* energy and box bounds; a position trust region growing with the stage index; separation rows
+  with an exact penalty (the radii of (H), :mod:`trajopt.controllers.horizon`); an optional LQR
+  terminal cost.
 
 The program is held and solved by a backend (:mod:`.backend`): ``"fast"`` assembles it directly
 for Clarabel, ``"cvxpy"`` is the DPP reference. The retry loop, the fallback and the tightness
@@ -52,26 +55,44 @@ Array = np.ndarray
 
 #: Clarabel settings of every attempt, under ``solver_options`` and the retries. Equilibration
 #: off: it stalls this model short of Clarabel's gap tolerance. QDLDL: Clarabel's "auto" choice
-#: picks multithreaded faer, slower on small machines. Gap tolerances 1e-7: at 1e-8 many steps end
-#: AlmostSolved on the rank-one face of the LMI and pay for a retry, while the optimum moves far
-#: less than the backends' agreement is tested to.
+#: picks multithreaded faer, slower on small machines. Gap tolerances: the direct backend's solver
+#: sees the change of the objective from the nominal (no large constant), so an absolute 1e-6
+#: there is finer than the 1e-7 relative of the full objective; tighter gaps end AlmostSolved on
+#: the rank-one face of the LMI and pay for retries.
 CLARABEL_SETTINGS: dict[str, Any] = {
     "equilibrate_enable": False,
     "direct_solve_method": "qdldl",
-    "tol_gap_abs": 1e-7,
+    "tol_gap_abs": 1e-6,
     "tol_gap_rel": 1e-7,
 }
 #: Safer settings tried in turn when an attempt does not end "optimal" (AlmostSolved: the iterate
 #: converged but the last step lost dual feasibility on the rank-one face of the LMI).
 RETRY_SETTINGS: tuple[dict[str, Any], ...] = (
     {"static_regularization_constant": 1e-7, "max_iter": 400},
-    {"static_regularization_constant": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7},
+    {"static_regularization_constant": 1e-6},
     {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7, "max_step_fraction": 0.9},
 )
 #: Programs with ``N H >= FAER_MIN_NH`` and ``H >= FAER_MIN_H`` factorise with Clarabel's
 #: supernodal faer on one thread instead of QDLDL (faster only on large, long programs).
 FAER_MIN_NH = 600
 FAER_MIN_H = 10
+
+
+#: Default ``alignment_margin``: small enough that one convex program per step moves the plan
+#: most of the way to the fixed point of the sequential linearisation near the target, large
+#: enough that the lift stays tight there.
+ALIGNMENT_MARGIN = 0.05
+#: Default ``trust_growth``: the trust radius of stage k is k times that of stage 1.
+TRUST_GROWTH = 1.0
+
+
+def _number(name: str, value: object, low: float, high: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InputError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+    v = float(value)
+    if not low <= v <= high:
+        raise InputError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+    return v
 
 
 def linear_solver_settings(n: int, horizon: int) -> dict[str, Any]:
@@ -101,8 +122,9 @@ class ConvexMPC:
     bearing_model : {"coupled", "joint", "split"}
         The convex model of the bearing term (``docs/formulation.md`` 10.2).
     trust_radius : float
-        Every planned position stays within ``trust_radius * (shortest current edge)`` of its
-        nominal, per coordinate: the positions' trust region of the sequential linearisation.
+        The positions' trust region of the sequential linearisation: at stage ``k = 1..H`` every
+        planned position stays within ``trust_radius * (shortest current edge) * (1 +
+        trust_growth (k - 1))`` of its nominal, per coordinate.
     safety : float
         The transit fraction of the separation rule of (H)
         (:class:`~trajopt.controllers.horizon.SeparationRule`): every guarded pair keeps
@@ -116,6 +138,28 @@ class ConvexMPC:
         A registered backend (:func:`~trajopt.controllers.convex.register_backend`): ``"fast"``
         (the program assembled directly for Clarabel, in-place data updates) or ``"cvxpy"`` (the
         DPP cvxpy reference). Same model, retries, fallback and ``info`` keys.
+    alignment_margin : float in [0, 1]
+        ``mu`` of the coupled model's alignment ``-<gbar (rbar + mu bbar)^T, X>``: 1 is the
+        paper's alignment (eq. (11)), whose curvature the Gauss-Newton term counts a second time;
+        0 gives the bearing cost's own curvature along SO(3) but a loose lift; the default keeps a
+        small push to the boundary (:data:`ALIGNMENT_MARGIN`, ``docs/formulation.md`` 10.7).
+    tight_margins : bool, optional
+        Raise the margin per stage and agent where the nominal attitude would not otherwise
+        maximise the alignment term over conv(SO(3)) (:func:`~.model.tight_margins`): the lift
+        stays tight also at stationary points off the target, at the cost of a slower transit.
+        Default: only with ``fix_positions``, whose loop stops off the target (Lemma 1); with
+        positions free the residual vanishes at the target and the constant margin keeps the lift
+        tight there.
+    trust_growth : float >= 0
+        Growth of the position trust radius with the stage index (:data:`TRUST_GROWTH`): a plan's
+        stage-k positions differ from the nominal's by the effect of k input changes.
+    scp_iterations : int >= 1
+        Convex programs per step: after the first, the program is re-linearised about its own
+        plan (unshifted, rolled out on the exact plant) until the plan's inputs move less than
+        ``scp_tol`` (largest absolute change), at most this many times.
+    scp_tol : float >= 0
+        The input change (largest absolute component, against the program's nominal) below
+        which the re-linearisation stops.
 
     Notes
     -----
@@ -124,9 +168,12 @@ class ConvexMPC:
     ``attempt_statuses``, ``attempt_solver_statuses``, ``used_attempt`` (when an earlier
     ``optimal_inaccurate`` attempt is used), ``iterations``, ``solver_time``, ``wall_time``,
     ``linear_solver``, ``error`` (only when no attempt is usable), ``fallback``; with a solution
-    also ``objective``, the tightness measures (:func:`~.model.tightness`) and
+    also ``objective``, the tightness measures (:func:`~.model.tightness`),
     ``separation_slack`` (the largest first-stage slack of the separation rows: the plant's next
-    state keeps every guarded pair at least its radius minus this apart).
+    state keeps every guarded pair at least its radius minus this apart), ``scp_iterations`` (the
+    convex programs solved) and ``scp_change`` (the last one's largest input change against its
+    nominal). With ``scp_iterations > 1``, ``iterations`` and ``solver_time`` are summed over
+    them; the other solve keys are the last program's.
 
     Examples
     --------
@@ -159,8 +206,26 @@ class ConvexMPC:
         safety: float = DEFAULT_TRANSIT,
         solver_options: dict[str, Any] | None = None,
         backend: str = "fast",
+        alignment_margin: float = ALIGNMENT_MARGIN,
+        tight_margins: bool | None = None,
+        trust_growth: float = TRUST_GROWTH,
+        scp_iterations: int = 1,
+        scp_tol: float = 1e-6,
     ) -> None:
         self.backend = check_backend(backend)
+        self.alignment_margin = _number("alignment_margin", alignment_margin, 0.0, 1.0)
+        if tight_margins not in (None, True, False):
+            raise InputError(f"tight_margins must be None, True or False, got {tight_margins!r}")
+        self.tight_margins = bool(fix_positions) if tight_margins is None else tight_margins
+        self.trust_growth = _number("trust_growth", trust_growth, 0.0, np.inf)
+        if (
+            isinstance(scp_iterations, bool)
+            or not isinstance(scp_iterations, int | np.integer)
+            or scp_iterations < 1
+        ):
+            raise InputError(f"scp_iterations must be an integer >= 1, got {scp_iterations!r}")
+        self.scp_iterations = int(scp_iterations)
+        self.scp_tol = _number("scp_tol", scp_tol, 0.0, np.inf)
         if not trust_radius > 0:
             raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
         self.trust_radius = float(trust_radius)
@@ -227,6 +292,8 @@ class ConvexMPC:
             terminal=self.terminal,
             fix_positions=self.fix_positions,
             separation_penalty=SEPARATION_PENALTY,
+            alignment_margin=self.alignment_margin,
+            tight_margins=self.tight_margins,
         )
 
     def reset(self, scenario: Scenario) -> None:
@@ -272,7 +339,9 @@ class ConvexMPC:
             P,
             R,
             vbar,
-            rho=self.trust_radius * float(d_now.min()),
+            rho=self.trust_radius
+            * float(d_now.min())
+            * (1.0 + self.trust_growth * np.arange(self.horizon)),
             dsafe=problem.radii(state.positions),
             terminal_matrix=problem.terminal_weight,
         )
@@ -338,19 +407,50 @@ class ConvexMPC:
             raise RuntimeError("ConvexMPC.step called before reset")
         t0 = time.perf_counter()
         P, R, vbar, wbar = self._nominal(state)
-        data = self._step_data(state, P, R, vbar)
-        prog.fill(data)
-        used, info = self._solve()
-        info["wall_time"] = time.perf_counter() - t0
-        if used is None or used.plan is None:
+        shifted_v, shifted_w = vbar, wbar
+        found: tuple[Attempt, dict[str, Any], StepData] | None = None
+        iterations, solver_time, change = 0, 0.0, float("inf")
+        for it in range(self.scp_iterations):
+            if it > 0:  # re-linearise about the last plan (unshifted), rolled out exactly
+                assert found is not None and found[0].plan is not None
+                vbar = np.clip(found[0].plan.v, -s.v_max, s.v_max)
+                wbar = np.clip(found[0].plan.omega, -s.omega_max, s.omega_max)
+                P, R = nominal_rollout(state.positions, state.rotations, vbar, wbar, s.step)
+            data = self._step_data(state, P, R, vbar)
+            prog.fill(data)
+            used, info_it = self._solve()
+            iterations += max(int(info_it["iterations"]), 0)
+            solver_time += float(info_it["solver_time"])
+            if used is None or used.plan is None:
+                if found is None:
+                    found_info = info_it
+                else:  # keep the last solved program, whose plan is used
+                    prog.fill(found[2])
+                break
+            change = float(
+                max(np.abs(used.plan.v - vbar).max(), np.abs(used.plan.omega - wbar).max())
+            )
+            found = (used, info_it, data)
+            if change <= self.scp_tol:
+                break
+        if found is None:
+            info = found_info
+            info["wall_time"] = time.perf_counter() - t0
             # documented fallback: the shifted previous plan's first input (zero at step 0)
             info["status"] = info["attempt_statuses"][-1]
             info["fallback"] = "shifted_plan" if self._plan_v is not None else "zero"
             self.plan = None
-            self._plan_v, self._plan_w = vbar, wbar
-            return vbar[0].copy(), wbar[0].copy(), info
+            self._plan_v, self._plan_w = shifted_v, shifted_w
+            return shifted_v[0].copy(), shifted_w[0].copy(), info
+        used, info, data = found
+        info["wall_time"] = time.perf_counter() - t0
+        info["scp_iterations"] = it + 1
+        info["scp_change"] = change
+        if self.scp_iterations > 1:
+            info["iterations"], info["solver_time"] = iterations, solver_time
         info["status"] = used.status
         plan = used.plan
+        assert plan is not None
         self.plan = plan
         self._plan_v = np.clip(plan.v, -s.v_max, s.v_max)
         self._plan_w = np.clip(plan.omega, -s.omega_max, s.omega_max)
@@ -372,7 +472,9 @@ class ConvexMPC:
 
 
 __all__ = [
+    "ALIGNMENT_MARGIN",
     "CLARABEL_SETTINGS",
+    "TRUST_GROWTH",
     "FAER_MIN_H",
     "FAER_MIN_NH",
     "RETRY_SETTINGS",
