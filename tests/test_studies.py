@@ -475,11 +475,11 @@ PINNED_HORIZON = {  # (controller, H): values
     ),
     ("mpc", 1): (
         40, "steps", None,
-        0.00016357696976122588, 7.550994549812524, 0.12771502639701574,
+        0.0004823748306639942, 7.5883105905648245, 0.12413919290130103,
     ),
     ("mpc", 3): (
-        40, "steps", None,
-        1.2948732665995059e-06, 7.935156399713783, 0.13225960572151996,
+        40, "steps", 39,
+        2.393786416303219e-07, 7.905282027688547, 0.1389486724945649,
     ),
 }
 PINNED_MONTE_CARLO = {  # (class, method): outcome, values
@@ -489,7 +489,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-collinear", "greedy"): (
         "converged", 45, "converged", 45,
-        7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
+        7.895841392868275e-07, 5.1092151877709355, 0.09199542421631811,
     ),
     ("near-collinear", "ipopt"): (
         "converged", 45, "converged", 45,
@@ -500,8 +500,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         7.934017026613005e-07, 4.777672095978162, 0.08527633490974952,
     ),
     ("near-collinear", "mpc"): (
-        "converged", 45, "converged", 45,
-        7.894254041764668e-07, 5.109219287899511, 0.0919945795478514,
+        "converged", 48, "converged", 48,
+        8.050045776089365e-07, 5.191066868535668, 0.08878610053774592,
     ),
     ("near-pi", "gradient"): (
         "slow", 50, "steps", None,
@@ -509,7 +509,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-pi", "greedy"): (
         "slow", 50, "steps", None,
-        3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
+        3.060308169287238e-06, 9.879268641162263, 0.1359604272579635,
     ),
     ("near-pi", "ipopt"): (
         "slow", 50, "steps", None,
@@ -521,7 +521,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-pi", "mpc"): (
         "slow", 50, "steps", None,
-        3.0600211487345618e-06, 9.879260728943814, 0.13596040983496682,
+        5.953794588864254e-06, 9.8875985639603, 0.12924323660682657,
     ),
     ("near-pi-collinear", "gradient"): (
         "slow", 50, "steps", None,
@@ -529,7 +529,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-pi-collinear", "greedy"): (
         "converged", 45, "converged", 45,
-        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
+        9.314022381069329e-07, 5.495205385666298, 0.0981713018864336,
     ),
     ("near-pi-collinear", "ipopt"): (
         "converged", 49, "converged", 49,
@@ -540,8 +540,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         7.674984693262953e-07, 5.127487969296979, 0.09438342612030666,
     ),
     ("near-pi-collinear", "mpc"): (
-        "converged", 45, "converged", 45,
-        9.315568912264116e-07, 5.495189216581884, 0.09817162647914865,
+        "converged", 47, "converged", 47,
+        8.862202699602947e-07, 5.4678003265071755, 0.09484776919770681,
     ),
     ("random", "gradient"): (
         "slow", 50, "steps", None,
@@ -549,7 +549,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("random", "greedy"): (
         "slow", 50, "steps", None,
-        1.3538817658127564e-06, 9.026944283828687, 0.1515639211722979,
+        1.3539839137292167e-06, 9.026957353513573, 0.1515640043171165,
     ),
     ("random", "ipopt"): (
         "slow", 50, "steps", None,
@@ -560,8 +560,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         1.868891467894781e-06, 8.186720695026615, 0.13835865534890657,
     ),
     ("random", "mpc"): (
-        "slow", 50, "steps", None,
-        1.3538817658127564e-06, 9.026944283828687, 0.1515639211722979,
+        "converged", 49, "converged", 49,
+        8.026630656742035e-07, 10.303984484260335, 0.15707672749511375,
     ),
 }
 # fmt: on
