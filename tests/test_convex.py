@@ -1,4 +1,5 @@
-"""ConvexMPC and GreedyRelaxation: feasibility, tightness, convergence, safety (paper Sec. IV)."""
+"""ConvexMPC (and the paper's law GreedyRelaxation where a property is shared): feasibility,
+tightness, convergence, safety (paper Sec. IV). The paper's law itself: ``tests/test_greedy.py``."""
 
 from __future__ import annotations
 
@@ -76,17 +77,6 @@ def test_reference_program_is_dpp():
     c = ConvexMPC(horizon=2, backend="cvxpy")
     c.reset(S.paper_rigid(0))
     assert c.program.prob.is_dcp(dpp=True)
-
-
-def test_greedy_is_the_one_stage_mpc():
-    """API check, not evidence: GreedyRelaxation is a named ConvexMPC(horizon=1) (it passes
-    horizon=1 to ConvexMPC), so the two give identical inputs."""
-    sc = S.paper_rigid(2)
-    g, m = GreedyRelaxation(), ConvexMPC(horizon=1)
-    tg = simulate(sc, g, steps=5)
-    tm = simulate(sc, m, steps=5)
-    np.testing.assert_allclose(tg.v, tm.v, atol=1e-7)
-    np.testing.assert_allclose(tg.omega, tm.omega, atol=1e-7)
 
 
 def test_first_stage_prediction_matches_plant():
@@ -220,10 +210,17 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
 
 
 @pytest.mark.parametrize(
-    "cls, budget", [(GreedyRelaxation, 300), (lambda: ConvexMPC(horizon=5), 150)]
+    "cls, budget",
+    [
+        (GreedyRelaxation, 300),
+        (lambda: ConvexMPC(horizon=1), 300),
+        (lambda: ConvexMPC(horizon=5), 150),
+    ],
+    ids=["greedy", "mpc H=1", "mpc H=5"],
 )
 def test_converges_on_paper_rigid(cls, budget):
-    """Greedy needs 218 steps, H = 5 about 91-111 (measured): both within their budget."""
+    """The paper's law reaches 1e-6 in 254 steps, ConvexMPC(horizon=1) in 210, H = 5 in about
+    91-111 (``benchmarks/results/2026-12-17-greedy-law.txt``): each within its budget."""
     tr = simulate(S.paper_rigid(0), cls(), steps=budget, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
     assert tr.steps_to(1e-6) is not None
