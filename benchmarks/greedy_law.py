@@ -1,6 +1,7 @@
 """The paper's law (GreedyRelaxation, eq. (19)) against our one-step model ConvexMPC(horizon=1).
 
     python benchmarks/greedy_law.py [--steps 300] [--seeds 0-11] [--json FILE]
+    python benchmarks/greedy_law.py --tightness [--json FILE]
 
 Closed loop on ``paper_rigid(0)`` and ``random_rigid(7, seed)``: final bearing error, steps to
 1e-3 and 1e-6, failed solves, the largest ``so3_distance`` of a predicted attitude and the median
@@ -9,6 +10,11 @@ ratio is meaningful even on a loaded machine). On ``paper_rigid(0)`` it also run
 one-step readings section 9 of ``docs/formulation.md`` quotes: ConvexMPC(horizon=1) with
 ``bearing_model="split"`` and with ``coupling="agent"``. The numbers of that section come from
 this script (recorded in ``benchmarks/results/``).
+
+``--tightness`` instead measures the numbers of section 10.6 and 10.2: the largest
+``so3_distance`` of any plan of ConvexMPC(H) on ``paper_rigid(0..2)`` (H = 1, 5, 10) and of the
+paper's law, and the ``"joint"`` bearing model's distance from SO(3) and lift rank with positions
+held (``paper_rigid(3)``, 60 steps).
 """
 
 from __future__ import annotations
@@ -64,12 +70,47 @@ def _seeds(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
+def tightness(steps: int) -> dict:
+    """Largest so3_distance per controller over paper_rigid(0..2); the joint model's looseness."""
+    makers = {
+        "greedy": GreedyRelaxation,
+        "mpc H=1": lambda: ConvexMPC(horizon=1),
+        "mpc H=5": lambda: ConvexMPC(horizon=5),
+        "mpc H=10": lambda: ConvexMPC(horizon=10),
+    }
+    out: dict = {"steps": steps, "max_so3_distance": {}}
+    for name, make in makers.items():
+        worst = 0.0
+        for seed in range(3):
+            tr = simulate(S.paper_rigid(seed), make(), steps=steps, stop_tol=1e-9)
+            worst = max([worst] + [i["so3_distance"] for i in tr.info if "so3_distance" in i])
+        out["max_so3_distance"][name] = worst
+        print(f"{name:9s} largest so3_distance over paper_rigid(0..2), {steps} steps: {worst:.4f}")
+    tr = simulate(
+        S.paper_rigid(3), ConvexMPC(horizon=1, fix_positions=True, bearing_model="joint"), steps=60
+    )
+    last = tr.info[-10:]
+    out["joint_fixed_positions"] = {
+        "so3_distance_last10_min": min(i["so3_distance"] for i in last),
+        "lift_rank_max_last10": [i["lift_rank_max"] for i in last],
+    }
+    print("joint model, positions held, paper_rigid(3), steps 50-60:", out["joint_fixed_positions"])
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--seeds", default="0-11")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--tightness", action="store_true")
     args = ap.parse_args(argv)
+    if args.tightness:
+        out = tightness(args.steps)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(out, fh, indent=1)
+        return out
     rows = [run(name, S.paper_rigid(0), "paper_rigid(0)", args.steps) for name in CONTROLLERS]
     for seed in _seeds(args.seeds):
         sc = S.random_rigid(7, seed)

@@ -35,6 +35,34 @@ def test_printed_linearised_step_leaves_conv_so3():
     assert np.all(in_conv_so3(R @ exp_so3(0.1 * w)))
 
 
+def test_printed_lifted_step_is_infeasible_for_almost_every_omega():
+    """eq. (19)'s Z(k+1) = Z(k) + eps A^dagger(hat(w)) from Z(k) = L(R) maps to X = R + 4 eps
+    hat(w) (A A^dagger = 4 I). It leaves conv(SO(3)) unless R a is parallel to a = w / |w|
+    (formulation.md section 9): for random (R, w) it is outside with sigma_max(X) > 1 (the
+    oracle of the proof, no lift involved); from R = I for every w != 0; but R the rotation by
+    1 rad about z with w = (0, 0, -0.5) stays inside with lambda_min(L(X)) = 0."""
+    from trajopt.lift import adjoint, lift_of, project
+
+    eps = 0.1
+    rng = np.random.default_rng(5)
+    R = random_rotation(rng, 200)
+    w = rng.normal(size=(200, 3))
+    X = project(lift_of(R) + eps * adjoint(hat(w)))
+    np.testing.assert_allclose(X, R + 4 * eps * hat(w), atol=1e-12)
+    assert np.all(np.linalg.svd(X, compute_uv=False)[:, 0] > 1 + 1e-6)
+    assert not np.any(in_conv_so3(X, tol=1e-9))
+    assert np.all(np.linalg.svd(np.eye(3) + 4 * eps * hat(w), compute_uv=False)[:, 0] > 1)
+    Rz = exp_so3(np.array([0.0, 0.0, 1.0]))
+    wz = np.array([0.0, 0.0, -0.5])
+    for e in (0.05, 0.1, 0.5, np.sin(1.0)):
+        Xe = project(lift_of(Rz) + e * adjoint(hat(wz)))
+        lam = np.linalg.eigvalsh(lift_of(Xe))
+        assert lam[0] == pytest.approx(0.0, abs=1e-12) and lam[1] == pytest.approx(0.0, abs=1e-12)
+        assert np.linalg.svd(Xe, compute_uv=False)[0] <= 1 + 1e-12
+    # the same axis in the other sense turns R further and leaves the hull
+    assert not in_conv_so3(Rz + 4 * eps * hat(-wz))
+
+
 def test_printed_second_order_step_eq24_is_not_second_order():
     """Erratum of eq. (24): its last line R + eps hat(w) - eps^2/2 R hat(w)^2 (world-frame
     first-order term, eq. (22)'s phi^T phi sign) is not the second-order expansion of the plant's
@@ -97,17 +125,42 @@ def test_first_stage_prediction_matches_plant():
     np.testing.assert_allclose(vee(skew), sc.step * w, atol=1e-6)
 
 
+def _procrustes_max(C: np.ndarray) -> float:
+    """``max <C, R>`` over SO(3) by SVD (Wahba / Procrustes), independent of the lift."""
+    U, s, Vt = np.linalg.svd(C)
+    return float(s[0] + s[1] + np.sign(np.linalg.det(U @ Vt)) * s[2])
+
+
+def test_support_function_test_rejects_points_outside_conv_so3():
+    """The oracle below can fail: it rejects points just outside the hull."""
+    rng = np.random.default_rng(1)
+    R = random_rotation(rng, 1)[0]
+    outside = [1.01 * R, R @ (np.eye(3) + 0.1 * hat(rng.normal(size=3))), -0.5 * np.eye(3)]
+    for X in outside:
+        assert not _in_conv_so3_by_support(X, rng)
+    assert _in_conv_so3_by_support(0.5 * (R + exp_so3(rng.normal(size=3))), rng)
+
+
+def _in_conv_so3_by_support(X: np.ndarray, rng: np.random.Generator, tol: float = 1e-6) -> bool:
+    """Necessary test of ``X in conv(SO(3))`` by its support function: ``<C, X> <= max_R <C, R>``
+    for random C, X's own rank-one SVD directions (a singular value above 1) and ``-I``."""
+    U, _, Vt = np.linalg.svd(X)
+    dirs = [np.outer(U[:, k], Vt[k]) for k in range(3)] + [-np.eye(3)]
+    dirs += list(rng.normal(size=(300, 3, 3)))
+    return all(np.sum(C * X) <= _procrustes_max(C) + tol for C in dirs)
+
+
 @pytest.mark.parametrize("backend", ["fast", "cvxpy"])
 def test_lifted_plan_lies_in_conv_so3(backend):
-    """The LMI holds at the solution (lambda_min(Z) >= 0 to the solver's tolerance) and X is in
-    conv(SO(3)) by trajopt.lift's independent test; the reported so3_distance is the plan's."""
+    """Every planned X is in conv(SO(3)) by the SVD support-function test (not the LMI the
+    solver enforced); the reported so3_distance is the plan's."""
     sc = S.paper_rigid(1)
     c = ConvexMPC(horizon=3, backend=backend)
     c.reset(sc)
     _, _, info = c.step(State(0, sc.positions, sc.rotations))
     Z, X = c.lifted_plan()
-    assert np.all(np.linalg.eigvalsh(Z)[..., 0] > -1e-7)
-    assert np.all(in_conv_so3(X, tol=1e-6))
+    rng = np.random.default_rng(0)
+    assert all(_in_conv_so3_by_support(Xi, rng) for Xi in X.reshape(-1, 3, 3))
     sv = np.linalg.svd(X, compute_uv=False)
     assert info["so3_distance"] == pytest.approx(np.abs(sv - 1).max(), abs=1e-12)
 
