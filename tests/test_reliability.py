@@ -48,7 +48,7 @@ from trajopt.controllers.ipopt import IpoptMPC, build_problem
 from trajopt.controllers.lqr import LQRBaseline
 from trajopt.errors import InputError
 from trajopt.runs.record import trajectory_metrics
-from trajopt.simulate import State, Trajectory, simulate
+from trajopt.simulate import State, Trajectory, plant_step, simulate
 
 I3 = np.eye(3)
 
@@ -1241,20 +1241,59 @@ def test_lqr_is_scale_equivariant(k):
     _run_ok(simulate(raw, LQRBaseline(), steps=5), raw)
 
 
-@pytest.mark.parametrize("consistent", [True, False], ids=["consistent", "raw"])
+_SCALE_1E4_XFAIL = pytest.mark.xfail(
+    strict=True,
+    reason="Clarabel loses accuracy at scale 1e4 (W1 = 1e-10 I): 'optimal' optima up to 6% off",
+)
+
+
+@pytest.mark.parametrize("k", [1e-4, pytest.param(1e4, marks=_SCALE_1E4_XFAIL)])
+def test_convex_mpc_step_is_scale_equivariant(k):
+    """Consistent scaling maps ConvexMPC's program onto itself (``p -> k p``, ``v -> k v``, the
+    same bearings and cost; trust and separation radii and the separation price are relative to
+    the formation's scale). Oracle: the unscaled program. From every state of a 10-step run of
+    random_rigid(4, 0), a fresh ConvexMPC(horizon=1) on the scaled state must report the same
+    optimum (relative 1e-5: Clarabel's feasibility tolerance is absolute) and inputs (``v / k``,
+    ``omega``). Measured: at 1e-4 the optima agree to 2.6e-6 and the inputs to 5e-3 (flat
+    directions); at 1e4 Clarabel ends 'optimal' with optima 4e-4 to 6e-2 off (a known limit:
+    xfail, strict, so a fix shows)."""
+    base = sc.random_rigid(4, 0)
+    ref = simulate(base, ConvexMPC(horizon=1), steps=10)
+    s = scaled(base, k, consistent=True)
+    c0, c1 = ConvexMPC(horizon=1), ConvexMPC(horizon=1)
+    for t in range(ref.n_steps):
+        c0.reset(base)
+        c1.reset(s)
+        v0, w0, i0 = c0.step(State(t, ref.positions[t], ref.rotations[t]))
+        v1, w1, i1 = c1.step(State(t, k * ref.positions[t], ref.rotations[t]))
+        assert i0["status"] == "optimal" and i1["status"] == "optimal", t
+        assert i1["objective"] == pytest.approx(i0["objective"], rel=1e-5), t
+        np.testing.assert_allclose(v1 / k, v0, atol=1e-2)
+        np.testing.assert_allclose(w1, w0, atol=1e-2)
+
+
 @pytest.mark.parametrize("k", [1e-4, 1e4])
-def test_convex_mpc_takes_finite_recorded_steps_at_extreme_scales(k, consistent):
-    """ConvexMPC is not scale-equivariant (the separation price is per unit length, and Clarabel
-    loses accuracy at 1e4 with W1 = 1e-10 I: measured 7 of 15 steps 'solver_error' after all
-    retries on random_rigid(4, 0), consistent scaling). What must hold at every scale: finite
-    bounded inputs, every failure recorded and never 'optimal' with a fallback input."""
-    s = scaled(sc.random_rigid(4, 0), k, consistent)
-    tr = simulate(s, ConvexMPC(horizon=1), steps=10)
-    _run_ok(tr, s)
-    assert tr.n_steps == 10
-    for st_, info in zip(tr.status, tr.info, strict=True):
-        assert ("fallback" in info) == (st_ not in ("optimal", "optimal_inaccurate"))
-    assert tr.failures == sum(st_ != "optimal" for st_ in tr.status)
+def test_convex_mpc_first_stage_is_the_plant_at_extreme_raw_scales(k):
+    """Raw scaling (bounds and weights kept: a different problem at every scale). What must
+    hold at every scale: every step recorded, and on every usable step the planned first-stage
+    position is the plant's next position under the returned inputs (independent oracle:
+    ``plant_step``), to 1e-6 of the formation's scale (measured at most 6e-10)."""
+    s = scaled(sc.random_rigid(4, 0), k, consistent=False)
+    c = ConvexMPC(horizon=1)
+    c.reset(s)
+    st_ = State(0, s.positions, s.rotations)
+    usable = 0
+    for t in range(10):
+        v, w, info = c.step(st_)
+        assert "status" in info and np.all(np.isfinite(v)) and np.all(np.isfinite(w))
+        p1, R1 = plant_step(st_.positions, st_.rotations, v, w, s.step)
+        if c.plan is not None:
+            usable += 1
+            assert np.abs(c.plan.p[0] - p1).max() <= 1e-6 * k, t
+        else:
+            assert "fallback" in info and info["status"] != "optimal"
+        st_ = State(t + 1, p1, R1)
+    assert usable >= 5
 
 
 # ============================================================================================
