@@ -345,6 +345,48 @@ def test_no_pair_comes_closer_than_its_radius():
     assert closest < 1 + 1e-3
 
 
+def test_separation_slack_is_zero_only_while_the_price_exceeds_the_multipliers():
+    """The exact penalty is exact only above the rows' multipliers. On the states of paper_rigid(0)
+    (H = 10) where separation rows are active (a planned pair at its radius), the same step's
+    program is solved again with the price scaled: at the default price and at 1/300 of it the
+    slack is zero and the optimum is the one with a 100 times higher price (the hard rows); at
+    1/30000 of it (below the multipliers) the rows give way, the slack is positive and the
+    optimum lower."""
+    import dataclasses as dc
+
+    from trajopt.controllers.convex import CLARABEL_SETTINGS, SEPARATION_PENALTY, make_backend
+
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=10)
+    c.reset(sc)
+    st = State(0, sc.positions, sc.rotations)
+    active = []
+    for k in range(6):
+        v, w, info = c.step(st)
+        d, spec, P = c.program.data, c.program.spec, c.plan.p
+        pairs = spec.pairs
+        gap = np.einsum("kqa,kqa->kq", d.gq, P[:, pairs[:, 0]] - P[:, pairs[:, 1]]) - d.dsafe
+        if gap.min() < 1e-6 * d.dsafe.max():
+            active.append(d)
+        st = State(k + 1, *plant_step(st.positions, st.rotations, v, w, sc.step))
+    assert len(active) >= 3
+    for d in active:
+        out = {}
+        for scale in (100.0, 1.0, 1 / 300, 1 / 30000):
+            prog = make_backend(
+                "fast", dc.replace(spec, separation_penalty=scale * SEPARATION_PENALTY)
+            )
+            prog.fill(d)
+            att = prog.solve(CLARABEL_SETTINGS)
+            assert att.status == "optimal"
+            out[scale] = (att.objective, att.plan.sigma.max())
+        hard = out[100.0][0]
+        for scale in (1.0, 1 / 300):
+            assert out[scale][1] < 1e-7
+            assert out[scale][0] == pytest.approx(hard, rel=1e-7, abs=1e-6)
+        assert out[1 / 30000][1] > 1e-3 and out[1 / 30000][0] < hard - 1e-4
+
+
 def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
     sc = S.paper_rigid(0)
     c = ConvexMPC(horizon=3)
