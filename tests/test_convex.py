@@ -407,11 +407,11 @@ def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
     np.testing.assert_allclose(v1, plan_v[1])
 
 
-def test_long_horizon_converges_faster_than_greedy():
+def test_long_horizon_converges_faster_than_one_step():
     """On paper_rigid(1) (stated scenario), H = 5 reaches 1e-6 in fewer steps than H = 1.
 
     It does not spend less energy: measured 0.234 against 0.197 (W = 0.01 I weighs the bearing
-    error 100 times more than the energy, so the longer horizon buys speed, 74 against 129 steps,
+    error 100 times more than the energy, so the longer horizon buys speed, 75 against 129 steps,
     with about 19% more energy; see the horizon study in comparison.pdf).
     """
     sc = S.paper_rigid(1)
