@@ -222,3 +222,16 @@ def test_bad_options_raise():
         make_controller("greedy", horizon=2)
     with pytest.raises(RuntimeError, match="before reset"):
         GreedyRelaxation().step(State(0, np.zeros((2, 3)), np.stack([np.eye(3)] * 2)))
+
+
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+def test_program_is_built_once_per_structure(backend):
+    c = GreedyRelaxation(backend=backend)
+    c.reset(S.paper_rigid(0))
+    prog = c.program
+    c.reset(S.paper_rigid(1))  # same graph, weights and bounds: kept
+    assert c.program is prog
+    c.reset(S.random_rigid(5, 3))  # another graph: rebuilt
+    assert c.program is not prog
+    if backend == "cvxpy":
+        assert c.program.problem.is_dcp(dpp=True)
