@@ -383,8 +383,10 @@ def test_separation_slack_is_zero_only_while_the_price_exceeds_the_multipliers()
         hard = out[100.0][0]
         for scale in (1.0, 1 / 300):
             assert out[scale][1] < 1e-7
-            assert out[scale][0] == pytest.approx(hard, rel=1e-7, abs=1e-6)
-        assert out[1 / 30000][1] > 1e-3 and out[1 / 30000][0] < hard - 1e-4
+            # to Clarabel's accuracy (relative gap 1e-7 on the deviation objective, which ends
+            # up to 6e-7 apart between the programs); the priced-out case is 30x further below
+            assert out[scale][0] == pytest.approx(hard, rel=2e-6)
+        assert out[1 / 30000][1] > 1e-3 and out[1 / 30000][0] < hard * (1 - 2e-5)
 
 
 def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
