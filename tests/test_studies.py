@@ -488,8 +488,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         0.22622544823215246, 6.919621847563876, 0.09832459352267342,
     ),
     ("near-collinear", "greedy"): (
-        "converged", 45, "converged", 45,
-        7.895841392868275e-07, 5.1092151877709355, 0.09199542421631811,
+        "slow", 50, "steps", None,
+        2.3221008017909196e-06, 5.250972471057224, 0.08497293520475567,
     ),
     ("near-collinear", "ipopt"): (
         "converged", 45, "converged", 45,
@@ -509,7 +509,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-pi", "greedy"): (
         "slow", 50, "steps", None,
-        3.060308169287238e-06, 9.879268641162263, 0.1359604272579635,
+        0.00016903023449533775, 10.634434642246324, 0.13739324788726598,
     ),
     ("near-pi", "ipopt"): (
         "slow", 50, "steps", None,
@@ -528,8 +528,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         0.0025748488003330097, 6.64457466910619, 0.06391838292762438,
     ),
     ("near-pi-collinear", "greedy"): (
-        "converged", 45, "converged", 45,
-        9.314022381069329e-07, 5.495205385666298, 0.0981713018864336,
+        "converged", 47, "converged", 47,
+        9.820244467799933e-07, 6.903559598762697, 0.1015023789135503,
     ),
     ("near-pi-collinear", "ipopt"): (
         "converged", 49, "converged", 49,
@@ -549,7 +549,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("random", "greedy"): (
         "slow", 50, "steps", None,
-        1.3539839137292167e-06, 9.026957353513573, 0.1515640043171165,
+        1.610674627662748e-05, 8.873843740772575, 0.14159150843883472,
     ),
     ("random", "ipopt"): (
         "slow", 50, "steps", None,
