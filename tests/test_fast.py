@@ -126,6 +126,7 @@ OPTIONS = {
     "lqr": {"terminal": "lqr"},
     "agent": {"coupling": "agent"},
     "fixed": {"fix_positions": True},
+    "second_order": {"attitude_model": "second_order"},
 }
 
 
@@ -215,13 +216,14 @@ def _first(c: ConvexMPC) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_same_program_and_plan_h1_every_option():
-    """H = 1: every bearing model, LQR terminal, agent coupling, fixed positions."""
+    """H = 1: every bearing model, LQR terminal, agent coupling, fixed positions, the
+    second-order attitude rows."""
     res = _run_grid((1,), OPTIONS)
     assert max(r["within"] for r in res) <= 1.0
 
 
 def test_same_program_and_plan_h3():
-    res = _run_grid((3,), {k: OPTIONS[k] for k in ("coupled", "lqr", "agent")})
+    res = _run_grid((3,), {k: OPTIONS[k] for k in ("coupled", "lqr", "agent", "second_order")})
     assert max(r["within"] for r in res) <= 1.0
 
 

@@ -39,8 +39,10 @@ from trajopt.controllers.convex.model import (
     Plan,
     ProgramSpec,
     StepData,
+    expmap_weight,
     separation_price,
     separation_slack,
+    sym_of_rt,
     vee_of_rt,
 )
 from trajopt.errors import InputError, recordable_error
@@ -297,6 +299,9 @@ class ClarabelBackend:
         r_wb = take("wbox", (2, H, n, 3)) if np.isfinite(omega_max) else None
         n_nonneg = count - n_zero
         r_psd = take("psd", (H, n, 10))
+        second = spec.attitude_model == "second_order"
+        self.second_order = second
+        r_exp = take("expmap", (H, n, 10)) if second else None
         self.nrows = count
         self.rows = rows
         self.cones = []
@@ -304,7 +309,7 @@ class ClarabelBackend:
             self.cones.append(clarabel.ZeroConeT(n_zero))
         if n_nonneg:
             self.cones.append(clarabel.NonnegativeConeT(n_nonneg))
-        self.cones += [clarabel.PSDTriangleConeT(4) for _ in range(nb)]
+        self.cones += [clarabel.PSDTriangleConeT(4) for _ in range(nb * (2 if second else 1))]
 
         # Every variable piece is filled by :meth:`fill` in this registration order.
         A = _Pattern((count, nx))
@@ -354,6 +359,16 @@ class ClarabelBackend:
         G, c0 = lift_rows()
         A.add(r_psd[..., :, None], iX[:, :, None, :], -G)
         b0[r_psd.reshape(-1, 10)] = c0
+        if r_exp is not None:
+            # second-order exp map: s = svec([[W, omega], [omega^T, 1]]) with W affine in the
+            # attitudes (model.expmap_weight of the linearised sym(X_k^T X_{k+1}))
+            tr_, tc_, tw_ = svec_weights()
+            wpart, opart = np.nonzero(tc_ < 3)[0], np.nonzero((tc_ == 3) & (tr_ < 3))[0]
+            self._exp_parts = (wpart, tr_[wpart], tc_[wpart], tw_[wpart])
+            A.add(r_exp[..., wpart, None], iX[:, :, None, :])  # var: -w_t dW/dX_{k+1}
+            A.add(r_exp[1:, :, wpart, None], iX[:-1, :, None, :])  # var: -w_t dW/dX_k
+            A.add(r_exp[..., opart], iW[..., tr_[opart]], -tw_[opart])
+            b0[r_exp[..., tc_ == 3][..., -1].ravel()] = 1.0  # the corner entry (3, 3)
         A.finalize()
         self._A = A
         self._b0 = b0
@@ -453,6 +468,9 @@ class ClarabelBackend:
         a_vals += [-Rk.reshape(H, n, 9), -R[2:].reshape(H - 1, n, 9)]
         if self.npairs:
             a_vals += [-d.gq, d.gq]
+        if self.second_order:
+            a_exp, b_exp = self._expmap_data(d)
+            a_vals += a_exp
         self.A_data = self._A.fill(a_vals)
         # ---- b
         b = self._b0.copy()
@@ -471,6 +489,9 @@ class ClarabelBackend:
         b[rows["trust"][1].ravel()] = (rho - d.pbar).ravel()
         if self.npairs:
             b[rows["sep"]] = -d.dsafe[None, :]
+        if self.second_order:
+            wpart = self._exp_parts[0]
+            b[rows["expmap"][..., wpart].ravel()] = b_exp.ravel()
         self.b = b
         # ---- P, q, constant
         q = self._q0.copy()
@@ -490,6 +511,26 @@ class ClarabelBackend:
         self.P_data = self._P.fill(p_vals)
         self.q = q
         self._deviations(d)
+
+    def _expmap_data(self, d: StepData) -> tuple[list[Array], Array]:
+        """Coefficients of the second-order rows: ``W = W0 + L_k vec(X_{k+1}) + L'_k vec(X_k)``
+        with ``L_k`` from ``sym(Rbar_k^T X_{k+1})``, ``L'_k`` from ``sym(Rbar_{k+1}^T X_k)``
+        (stages k >= 1) and ``W0`` from ``-I - sym(Rbar_k^T Rbar_{k+1})`` (``-I`` at k = 0), in
+        Clarabel's triangle: ``A = -w_t L``, ``b = w_t W0``."""
+        R, eps = d.R, self.eps
+        _, r, c, w = self._exp_parts
+
+        def lin(T: Array) -> Array:  # (..., 3, 3, 9) -> (..., 6, 9) of the triangle
+            Wl = expmap_weight(np.moveaxis(T, -1, -3), eps, constant=False)
+            return -w[:, None] * np.moveaxis(Wl, -3, -1)[..., r, c, :]
+
+        S0 = np.zeros_like(R[1:])
+        assert d.sym is not None
+        S0[1:] = d.sym[1:]
+        W0 = expmap_weight(-S0, eps, constant=False) - expmap_weight(
+            np.broadcast_to(np.eye(3), S0.shape), eps, constant=False
+        )
+        return [lin(sym_of_rt(R[:-1])), lin(sym_of_rt(R[2:]))], w * W0[..., r, c]
 
     def _deviations(self, d: StepData) -> None:
         """The solver works in deviations ``dx = x - xbar`` from the nominal point ``xbar``
@@ -640,9 +681,11 @@ class ClarabelBackend:
         s = self.b - self.A_matrix() @ x
         n_zero = sum(len(r.ravel()) for k, r in self.rows.items() if k in _ZERO_ROWS)
         psd = self.rows["psd"].ravel()
+        if self.second_order:
+            psd = np.concatenate([psd, self.rows["expmap"].ravel()])
         zr, c, wgt = svec_weights()
-        S = np.zeros((self.H * self.n, 4, 4))
         sv = s[psd].reshape(-1, 10) / wgt
+        S = np.zeros((len(sv), 4, 4))
         S[:, zr, c] = sv
         S[:, c, zr] = sv
         return {

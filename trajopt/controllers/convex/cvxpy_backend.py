@@ -121,6 +121,9 @@ class CvxpyBackend:
             "K": _Stack(H * m, (3, 9)),
             "r": _Stack(H * m, (3,)),
         }
+        second = s.attitude_model == "second_order"
+        if second:
+            par["sym"] = _Stack(H * n, (3, 3))  # symmetric part of Rbar_k^T Rbar_{k+1}
         Rb, c, t, vb, d = par["R"], par["c"], par["t"], par["vbar"], par["d"]
         lin, J, K, r = par["lin"], par["J"], par["K"], par["r"]
         cons = [cp.trace(Z[k][i]) == 1 for k in range(H) for i in range(n)]
@@ -139,6 +142,16 @@ class CvxpyBackend:
                     tr = tr - t[k * n + i]
                 cons.append(lhs == eps * w[k, sl])
                 cons.append(tr >= s.cos_floor)
+                if second:
+                    # second-order exp map: sym(M) = I + eps^2/2 (W - tr(W) I) with
+                    # [[W, omega], [omega^T, 1]] >= 0 (Schur: W >= omega omega^T)
+                    S = 0.5 * (M + M.T)
+                    if k > 0:
+                        S = S - par["sym"][k * n + i]
+                    N = (2.0 / eps**2) * (S - np.eye(3))
+                    W = N - 0.5 * cp.trace(N) * np.eye(3)
+                    wk = cp.reshape(w[k, sl], (3, 1), order="C")
+                    cons.append(cp.bmat([[W, wk], [wk.T, np.ones((1, 1))]]) >> 0)
                 # positions: linearised p_{k+1} = p_k + eps R_k v_k
                 prev = par["p0"][sl] if k == 0 else p[k - 1, sl]
                 step = eps * (Rb[k * n + i] @ v[k, sl])
@@ -216,6 +229,9 @@ class CvxpyBackend:
         par["R"].set(d.R)
         par["c"].set(d.c)
         par["t"].set(d.t)
+        if "sym" in par:
+            assert d.sym is not None
+            par["sym"].set(d.sym)
         par["vbar"].set(d.vbar)
         par["d"].set(d.d)
         par["lin"].set(d.lin)

@@ -37,6 +37,7 @@ TRUST_ANGLE_CAP = np.pi / 2
 
 BEARING_MODELS = ("coupled", "joint", "split")
 COUPLINGS = ("joint", "agent")
+ATTITUDE_MODELS = ("first_order", "second_order")
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +66,7 @@ class ProgramSpec:
     separation_penalty: float = SEPARATION_PENALTY
     alignment_margin: float = 1.0
     tight_margins: bool = False
+    attitude_model: str = "first_order"
 
     @property
     def m(self) -> int:
@@ -91,6 +93,7 @@ class ProgramSpec:
             self.separation_penalty,
             self.alignment_margin,
             self.tight_margins,
+            self.attitude_model,
         )
 
 
@@ -99,8 +102,9 @@ class StepData:
     """Numerical data of one MPC step (the values of the reference's cvxpy parameters).
 
     Shapes: ``p0 (n, 3)``; ``pbar (H, n, 3)`` nominal positions of stages 1..H; ``R (H+1, n, 3,
-    3)`` nominal attitudes of stages 0..H; ``c (H, n, 3)``, ``t (H, n)`` vee and trace of
-    ``Rbar_k^T Rbar_{k+1}``; ``vbar (H, n, 3)``; ``d (H, n, 3)`` ``= eps Rbar_k vbar_k``;
+    3)`` nominal attitudes of stages 0..H; ``c (H, n, 3)``, ``t (H, n)``, ``sym (H, n, 3, 3)``
+    vee, trace and symmetric part of ``Rbar_k^T Rbar_{k+1}``; ``vbar (H, n, 3)``; ``d (H, n, 3)``
+    ``= eps Rbar_k vbar_k``;
     ``lin (H, n, 9)``, ``J (H, m, 3, 3)``, ``K (H, m, 3, 9)``, ``r (H, m, 3)`` the bearing model
     of stages 1..H (:func:`bearing_model_data`, neighbours folded in for ``coupling="agent"``);
     ``gq (H, q, 3)`` separation directions, ``dsafe (q,)`` the separation radii of the guarded
@@ -124,6 +128,7 @@ class StepData:
     gq: Array | None
     dsafe: Array
     LM: Array | None
+    sym: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -197,6 +202,52 @@ def vee_of_rt(R: Array) -> Array:
         S[row, b, a] -= 0.5
     V = np.einsum("rab,...ca->...rcb", S, R)
     return V.reshape(R.shape[:-2] + (3, 9))
+
+
+def sym_of_rt(R: Array) -> Array:
+    """``T (..., 3, 3, 9)`` with ``sym(R^T X) = T @ vec(X)`` (row-major vec, symmetric part).
+
+    ``d(R^T X)_ab / dX_cd = R_ca delta_bd``, symmetrised in ``(a, b)``.
+    """
+    eye = np.eye(3)
+    T = np.einsum("...ca,bd->...abcd", R, eye)
+    T = 0.5 * (T + np.swapaxes(T, -4, -3))
+    return T.reshape(R.shape[:-2] + (3, 3, 9))
+
+
+def expmap_weight(S: Array, eps: float, constant: bool = True) -> Array:
+    """``W (..., 3, 3)`` of the second-order exp map from the symmetric part ``S (..., 3, 3)`` of
+    ``R_k^T R_{k+1}``.
+
+    The second-order step ``R_k^T R_{k+1} = I + eps hat(w) + eps^2/2 hat(w)^2``, with
+    ``hat(w)^2 = w w^T - |w|^2 I``, has symmetric part ``I + eps^2/2 (W - tr(W) I)`` at
+    ``W = w w^T``. Solved for ``W`` (``N = W - tr(W) I`` has ``tr N = -2 tr W``):
+    ``W = N - tr(N)/2 I`` with ``N = 2 (S - I) / eps^2``. With ``constant=False`` the map's linear
+    part (``S`` not shifted by ``I``), for the coefficients of an affine ``S``.
+    """
+    S = np.asarray(S, dtype=float)
+    N = S - np.eye(3) if constant else S
+    tr = np.trace(N, axis1=-2, axis2=-1)
+    return (2.0 / eps**2) * (N - 0.5 * tr[..., None, None] * np.eye(3))
+
+
+def expmap_rows(R: Array, X: Array, eps: float) -> Array:
+    """``W (H, n, 3, 3)`` of a plan's lifted attitudes ``X (H, n, 3, 3)`` about the nominal
+    ``R (H+1, n, 3, 3)``: :func:`expmap_weight` of the symmetric part of the linearised
+    ``X_k^T X_{k+1}`` (``R_0^T X_1`` at the first stage, exact), the rows' own map."""
+    Rt = np.swapaxes(R, -1, -2)
+    M = Rt[:-1] @ X
+    M[1:] += np.swapaxes(X[:-1], -1, -2) @ R[2:] - Rt[1:-1] @ R[2:]
+    return expmap_weight(0.5 * (M + np.swapaxes(M, -1, -2)), eps)
+
+
+def expmap_gap(R: Array, X: Array, omega: Array, eps: float) -> float:
+    """The relaxation gap of the second-order rows: ``max eps^2 tr(W - omega omega^T)`` over
+    stages and agents, by how much a plan's ``tr(X_k^T X_{k+1})`` (``3 - eps^2 tr W``) falls
+    short of its second-order value ``3 - eps^2 |omega|^2`` (0 when ``W = omega omega^T``)."""
+    W = expmap_rows(R, X, eps)
+    g = np.trace(W, axis1=-2, axis2=-1) - np.sum(np.asarray(omega) ** 2, axis=-1)
+    return float(eps**2 * g.max())
 
 
 def bearing_model_data(
@@ -359,6 +410,7 @@ def step_data(
         R=R,
         c=vee(rel),
         t=np.trace(rel, axis1=-2, axis2=-1),
+        sym=0.5 * (rel + np.swapaxes(rel, -1, -2)),
         vbar=vbar,
         d=eps * np.einsum("knab,knb->kna", Rk, vbar),
         lin=lin,
@@ -401,6 +453,7 @@ def tightness(plan: Plan, objective: Callable[[Plan], float], value: float) -> d
 
 
 __all__ = [
+    "ATTITUDE_MODELS",
     "BEARING_MODELS",
     "COUPLINGS",
     "RANK_TOL",
@@ -411,10 +464,14 @@ __all__ = [
     "StepData",
     "bearing_model_data",
     "cos_floor",
+    "expmap_gap",
+    "expmap_rows",
+    "expmap_weight",
     "nominal_rollout",
     "separation_price",
     "separation_slack",
     "step_data",
+    "sym_of_rt",
     "tight_margins",
     "tightness",
     "vee_of_rt",

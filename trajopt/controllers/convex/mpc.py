@@ -32,6 +32,7 @@ import numpy as np
 
 from trajopt.controllers.convex.backend import Attempt, Backend, check_backend, make_backend
 from trajopt.controllers.convex.model import (
+    ATTITUDE_MODELS,
     BEARING_MODELS,
     COUPLINGS,
     SEPARATION_PENALTY,
@@ -39,6 +40,7 @@ from trajopt.controllers.convex.model import (
     ProgramSpec,
     StepData,
     cos_floor,
+    expmap_gap,
     nominal_rollout,
     separation_slack,
     step_data,
@@ -160,6 +162,11 @@ class ConvexMPC:
     scp_tol : float >= 0
         The input change (largest absolute component, against the program's nominal) below
         which the re-linearisation stops.
+    attitude_model : {"first_order", "second_order"}
+        The attitude rows (``docs/formulation.md`` 10.8): the chordal first-order exp map
+        (eq. (23), its skew part), or with the second-order term of the exp map on the symmetric
+        part, ``sym(X_k^T X_{k+1}) = I + eps^2/2 (W - tr(W) I)`` with ``W >= omega omega^T``
+        through the Schur-complement LMI ``[[W, omega], [omega^T, 1]] >= 0``.
 
     Notes
     -----
@@ -172,8 +179,10 @@ class ConvexMPC:
     ``separation_slack`` (the largest first-stage slack of the separation rows: the plant's next
     state keeps every guarded pair at least its radius minus this apart), ``scp_iterations`` (the
     convex programs solved) and ``scp_change`` (the last one's largest input change against its
-    nominal). With ``scp_iterations > 1``, ``iterations`` and ``solver_time`` are summed over
-    them; the other solve keys are the last program's.
+    nominal); with ``attitude_model="second_order"`` also ``expmap_gap``
+    (:func:`~.model.expmap_gap`: ``max eps^2 tr(W - omega omega^T)``, the relaxation gap of the
+    Schur LMI, 0 when ``W = omega omega^T``). With ``scp_iterations > 1``, ``iterations`` and
+    ``solver_time`` are summed over them; the other solve keys are the last program's.
 
     Examples
     --------
@@ -191,6 +200,15 @@ class ConvexMPC:
     >>> p1, _ = plant_step(sc.positions, sc.rotations, v, omega, sc.step)
     >>> bool(np.allclose(c.plan.p[0], p1, atol=1e-6))
     True
+
+    With the second-order attitude rows the step also reports the Schur relaxation gap, never
+    negative:
+
+    >>> c2 = ConvexMPC(horizon=2, attitude_model="second_order")
+    >>> c2.reset(sc)
+    >>> _, _, info2 = c2.step(State(0, sc.positions, sc.rotations))
+    >>> info2["status"], bool(info2["expmap_gap"] >= -1e-9)
+    ('optimal', True)
     """
 
     name = "mpc"
@@ -211,8 +229,14 @@ class ConvexMPC:
         trust_growth: float = TRUST_GROWTH,
         scp_iterations: int = 1,
         scp_tol: float = 1e-6,
+        attitude_model: Literal["first_order", "second_order"] = "first_order",
     ) -> None:
         self.backend = check_backend(backend)
+        if attitude_model not in ATTITUDE_MODELS:
+            raise InputError(
+                f"attitude_model must be 'first_order' or 'second_order', got {attitude_model!r}"
+            )
+        self.attitude_model = attitude_model
         self.alignment_margin = _number("alignment_margin", alignment_margin, 0.0, 1.0)
         if tight_margins not in (None, True, False):
             raise InputError(f"tight_margins must be None, True or False, got {tight_margins!r}")
@@ -294,6 +318,7 @@ class ConvexMPC:
             separation_penalty=SEPARATION_PENALTY,
             alignment_margin=self.alignment_margin,
             tight_margins=self.tight_margins,
+            attitude_model=self.attitude_model,
         )
 
     def reset(self, scenario: Scenario) -> None:
@@ -457,6 +482,8 @@ class ConvexMPC:
         value = float(used.objective) if used.objective is not None else prog.objective(plan)
         info["objective"] = value
         info.update(tightness(plan, prog.objective, value))
+        if self.attitude_model == "second_order":
+            info["expmap_gap"] = expmap_gap(data.R, plan.X, plan.omega, s.step)
         # the first stage's slack: by how much the plant's next state may undercut the radii
         slack = separation_slack(data, prog.spec.pairs, plan.p)[: len(prog.spec.pairs)]
         info["separation_slack"] = float(slack.max(initial=0.0))
