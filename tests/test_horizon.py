@@ -161,7 +161,7 @@ def test_convex_plans_are_judged_on_the_same_problem():
 def test_random_rigid_7_11_converges_with_both_mpcs_and_keeps_the_radii():
     """Regression: with a fixed radius (0.3 d0) ConvexMPC(horizon=5) never reached 1e-6 here
     (1.0e-4 after 600 steps): the target's closest pair at the scale the team reaches is 0.14
-    d0. With the rule it converges (measured 45 steps; IPOPT 31); no pair comes closer than its
+    d0. With the rule it converges (measured 31 steps; IPOPT 31); no pair comes closer than its
     radius beyond the first-stage slack of the exact penalty, and the final formation keeps the
     rule with margin."""
     sc = S.random_rigid(7, 11)
