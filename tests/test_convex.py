@@ -1,4 +1,5 @@
-"""ConvexMPC and GreedyRelaxation: feasibility, tightness, convergence, safety (paper Sec. IV)."""
+"""ConvexMPC (and the paper's law GreedyRelaxation where a property is shared): feasibility,
+tightness, convergence, safety (paper Sec. IV). The paper's law itself: ``tests/test_greedy.py``."""
 
 from __future__ import annotations
 
@@ -32,6 +33,34 @@ def test_printed_linearised_step_leaves_conv_so3():
     step = R @ (np.eye(3) + 0.1 * hat(w))
     assert not np.any(in_conv_so3(step, tol=1e-12))
     assert np.all(in_conv_so3(R @ exp_so3(0.1 * w)))
+
+
+def test_printed_lifted_step_is_infeasible_for_almost_every_omega():
+    """eq. (19)'s Z(k+1) = Z(k) + eps A^dagger(hat(w)) from Z(k) = L(R) maps to X = R + 4 eps
+    hat(w) (A A^dagger = 4 I). It leaves conv(SO(3)) unless R a is parallel to a = w / |w|
+    (formulation.md section 9): for random (R, w) it is outside with sigma_max(X) > 1 (the
+    oracle of the proof, no lift involved); from R = I for every w != 0; but R the rotation by
+    1 rad about z with w = (0, 0, -0.5) stays inside with lambda_min(L(X)) = 0."""
+    from trajopt.lift import adjoint, lift_of, project
+
+    eps = 0.1
+    rng = np.random.default_rng(5)
+    R = random_rotation(rng, 200)
+    w = rng.normal(size=(200, 3))
+    X = project(lift_of(R) + eps * adjoint(hat(w)))
+    np.testing.assert_allclose(X, R + 4 * eps * hat(w), atol=1e-12)
+    assert np.all(np.linalg.svd(X, compute_uv=False)[:, 0] > 1 + 1e-6)
+    assert not np.any(in_conv_so3(X, tol=1e-9))
+    assert np.all(np.linalg.svd(np.eye(3) + 4 * eps * hat(w), compute_uv=False)[:, 0] > 1)
+    Rz = exp_so3(np.array([0.0, 0.0, 1.0]))
+    wz = np.array([0.0, 0.0, -0.5])
+    for e in (0.05, 0.1, 0.5, np.sin(1.0)):
+        Xe = project(lift_of(Rz) + e * adjoint(hat(wz)))
+        lam = np.linalg.eigvalsh(lift_of(Xe))
+        assert lam[0] == pytest.approx(0.0, abs=1e-12) and lam[1] == pytest.approx(0.0, abs=1e-12)
+        assert np.linalg.svd(Xe, compute_uv=False)[0] <= 1 + 1e-12
+    # the same axis in the other sense turns R further and leaves the hull
+    assert not in_conv_so3(Rz + 4 * eps * hat(-wz))
 
 
 def test_printed_second_order_step_eq24_is_not_second_order():
@@ -78,17 +107,6 @@ def test_reference_program_is_dpp():
     assert c.program.prob.is_dcp(dpp=True)
 
 
-def test_greedy_is_the_one_stage_mpc():
-    """API check, not evidence: GreedyRelaxation is a named ConvexMPC(horizon=1) (it passes
-    horizon=1 to ConvexMPC), so the two give identical inputs."""
-    sc = S.paper_rigid(2)
-    g, m = GreedyRelaxation(), ConvexMPC(horizon=1)
-    tg = simulate(sc, g, steps=5)
-    tm = simulate(sc, m, steps=5)
-    np.testing.assert_allclose(tg.v, tm.v, atol=1e-7)
-    np.testing.assert_allclose(tg.omega, tm.omega, atol=1e-7)
-
-
 def test_first_stage_prediction_matches_plant():
     """k = 0 of the model is exact: the planned p_1 is the plant's next position."""
     sc = S.paper_rigid(0)
@@ -107,17 +125,42 @@ def test_first_stage_prediction_matches_plant():
     np.testing.assert_allclose(vee(skew), sc.step * w, atol=1e-6)
 
 
+def _procrustes_max(C: np.ndarray) -> float:
+    """``max <C, R>`` over SO(3) by SVD (Wahba / Procrustes), independent of the lift."""
+    U, s, Vt = np.linalg.svd(C)
+    return float(s[0] + s[1] + np.sign(np.linalg.det(U @ Vt)) * s[2])
+
+
+def test_support_function_test_rejects_points_outside_conv_so3():
+    """The oracle below can fail: it rejects points just outside the hull."""
+    rng = np.random.default_rng(1)
+    R = random_rotation(rng, 1)[0]
+    outside = [1.01 * R, R @ (np.eye(3) + 0.1 * hat(rng.normal(size=3))), -0.5 * np.eye(3)]
+    for X in outside:
+        assert not _in_conv_so3_by_support(X, rng)
+    assert _in_conv_so3_by_support(0.5 * (R + exp_so3(rng.normal(size=3))), rng)
+
+
+def _in_conv_so3_by_support(X: np.ndarray, rng: np.random.Generator, tol: float = 1e-6) -> bool:
+    """Necessary test of ``X in conv(SO(3))`` by its support function: ``<C, X> <= max_R <C, R>``
+    for random C, X's own rank-one SVD directions (a singular value above 1) and ``-I``."""
+    U, _, Vt = np.linalg.svd(X)
+    dirs = [np.outer(U[:, k], Vt[k]) for k in range(3)] + [-np.eye(3)]
+    dirs += list(rng.normal(size=(300, 3, 3)))
+    return all(np.sum(C * X) <= _procrustes_max(C) + tol for C in dirs)
+
+
 @pytest.mark.parametrize("backend", ["fast", "cvxpy"])
 def test_lifted_plan_lies_in_conv_so3(backend):
-    """The LMI holds at the solution (lambda_min(Z) >= 0 to the solver's tolerance) and X is in
-    conv(SO(3)) by trajopt.lift's independent test; the reported so3_distance is the plan's."""
+    """Every planned X is in conv(SO(3)) by the SVD support-function test (not the LMI the
+    solver enforced); the reported so3_distance is the plan's."""
     sc = S.paper_rigid(1)
     c = ConvexMPC(horizon=3, backend=backend)
     c.reset(sc)
     _, _, info = c.step(State(0, sc.positions, sc.rotations))
     Z, X = c.lifted_plan()
-    assert np.all(np.linalg.eigvalsh(Z)[..., 0] > -1e-7)
-    assert np.all(in_conv_so3(X, tol=1e-6))
+    rng = np.random.default_rng(0)
+    assert all(_in_conv_so3_by_support(Xi, rng) for Xi in X.reshape(-1, 3, 3))
     sv = np.linalg.svd(X, compute_uv=False)
     assert info["so3_distance"] == pytest.approx(np.abs(sv - 1).max(), abs=1e-12)
 
@@ -220,10 +263,17 @@ def test_fixed_positions_give_lemma1_rank_one_and_zero_rounding_gap():
 
 
 @pytest.mark.parametrize(
-    "cls, budget", [(GreedyRelaxation, 300), (lambda: ConvexMPC(horizon=5), 150)]
+    "cls, budget",
+    [
+        (GreedyRelaxation, 300),
+        (lambda: ConvexMPC(horizon=1), 300),
+        (lambda: ConvexMPC(horizon=5), 150),
+    ],
+    ids=["greedy", "mpc H=1", "mpc H=5"],
 )
 def test_converges_on_paper_rigid(cls, budget):
-    """Greedy needs 218 steps, H = 5 about 91-111 (measured): both within their budget."""
+    """The paper's law reaches 1e-6 in 254 steps (``benchmarks/results/2026-12-17-greedy-law.txt``),
+    ConvexMPC(horizon=1) in about 130-210, H = 5 in about 50: each within its budget."""
     tr = simulate(S.paper_rigid(0), cls(), steps=budget, stop_tol=1e-7)
     assert set(tr.status) == {"optimal"}
     assert tr.steps_to(1e-6) is not None
@@ -295,6 +345,50 @@ def test_no_pair_comes_closer_than_its_radius():
     assert closest < 1 + 1e-3
 
 
+def test_separation_slack_is_zero_only_while_the_price_exceeds_the_multipliers():
+    """The exact penalty is exact only above the rows' multipliers. On the states of paper_rigid(0)
+    (H = 10) where separation rows are active (a planned pair at its radius), the same step's
+    program is solved again with the price scaled: at the default price and at 1/300 of it the
+    slack is zero and the optimum is the one with a 100 times higher price (the hard rows); at
+    1/30000 of it (below the multipliers) the rows give way, the slack is positive and the
+    optimum lower."""
+    import dataclasses as dc
+
+    from trajopt.controllers.convex import CLARABEL_SETTINGS, SEPARATION_PENALTY, make_backend
+
+    sc = S.paper_rigid(0)
+    c = ConvexMPC(horizon=10)
+    c.reset(sc)
+    st = State(0, sc.positions, sc.rotations)
+    active = []
+    for k in range(6):
+        v, w, info = c.step(st)
+        d, spec, P = c.program.data, c.program.spec, c.plan.p
+        pairs = spec.pairs
+        gap = np.einsum("kqa,kqa->kq", d.gq, P[:, pairs[:, 0]] - P[:, pairs[:, 1]]) - d.dsafe
+        if gap.min() < 1e-6 * d.dsafe.max():
+            active.append(d)
+        st = State(k + 1, *plant_step(st.positions, st.rotations, v, w, sc.step))
+    assert len(active) >= 3
+    for d in active:
+        out = {}
+        for scale in (100.0, 1.0, 1 / 300, 1 / 30000):
+            prog = make_backend(
+                "fast", dc.replace(spec, separation_penalty=scale * SEPARATION_PENALTY)
+            )
+            prog.fill(d)
+            att = prog.solve(CLARABEL_SETTINGS)
+            assert att.status == "optimal"
+            out[scale] = (att.objective, att.plan.sigma.max())
+        hard = out[100.0][0]
+        for scale in (1.0, 1 / 300):
+            assert out[scale][1] < 1e-7
+            # to Clarabel's accuracy (relative gap 1e-7 on the deviation objective, which ends
+            # up to 6e-7 apart between the programs); the priced-out case is 30x further below
+            assert out[scale][0] == pytest.approx(hard, rel=2e-6)
+        assert out[1 / 30000][1] > 1e-3 and out[1 / 30000][0] < hard * (1 - 2e-5)
+
+
 def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
     sc = S.paper_rigid(0)
     c = ConvexMPC(horizon=3)
@@ -315,12 +409,12 @@ def test_solver_failure_falls_back_to_shifted_plan(monkeypatch):
     np.testing.assert_allclose(v1, plan_v[1])
 
 
-def test_long_horizon_converges_faster_than_greedy():
+def test_long_horizon_converges_faster_than_one_step():
     """On paper_rigid(1) (stated scenario), H = 5 reaches 1e-6 in fewer steps than H = 1.
 
-    It does not spend less energy: measured 0.234 against 0.197 (W = 0.01 I weighs the bearing
-    error 100 times more than the energy, so the longer horizon buys speed, 74 against 129 steps,
-    with about 19% more energy; see the horizon study in comparison.pdf).
+    It does not spend less energy: measured 0.271 against 0.197 (W = 0.01 I weighs the bearing
+    error 100 times more than the energy, so the longer horizon buys speed, 53 against 132 steps,
+    with about 38% more energy; see the horizon study in comparison.pdf).
     """
     sc = S.paper_rigid(1)
     t1 = simulate(sc, ConvexMPC(horizon=1), steps=300, stop_tol=1e-7)
