@@ -215,9 +215,10 @@ def test_quick_report_runs_every_controller_and_comparison_fits_ten_pages(quick_
     out, _, cfg = quick_report
     summary = json.loads((out / "report-summary.json").read_text())
     sec = summary["documents"]["paper-reproduction.pdf"]["sections"][3]["result"]
+    one_step = "greedy" in cfg.controllers and "mpc" in cfg.controllers  # adds "mpc (H=1)"
     assert len(sec["controllers_run"]) + len(sec["controllers_not_available"]) == len(
         cfg.controllers
-    )
+    ) + int(one_step)
     assert summary["documents"]["comparison.pdf"]["pages"] <= 10
 
 

@@ -95,6 +95,7 @@ class MonteCarloSettings:
             Method("ipopt", "ipopt", self.horizon),
             Method(self.multistart, "ipopt", self.horizon, (("starts", self.starts),)),
             Method("greedy", "greedy"),
+            Method("mpc H=1", "mpc", 1),
             Method("gradient", "gradient"),
         ]
 
@@ -309,7 +310,9 @@ def _design_text(settings: MonteCarloSettings, n_runs: int) -> str:
         f"{COLLINEAR_LENGTH:g}, each agent within {COLLINEAR_OFFSET:g} of it) and "
         f"'near-pi-collinear' (both). Methods: mpc = ConvexMPC(H = {settings.horizon}); ipopt = "
         f"IpoptMPC(H = {settings.horizon}); {settings.multistart} = the same with "
-        f"{settings.starts} starts per step; greedy = GreedyRelaxation; gradient = "
+        f"{settings.starts} starts per step; greedy = GreedyRelaxation, the paper's law "
+        "(eq. (19)); "
+        "mpc H=1 = ConvexMPC(H = 1), our coupled one-step model; gradient = "
         f"BearingGradient. {n_runs} runs of at most {settings.steps} steps, each stopped below "
         f"{tol_text(SUCCESS_TOL)}."
     )
@@ -357,7 +360,12 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
     for lab, r in runs:
         by_ic.setdefault((r.spec.ic, r.spec.index), {})[lab] = r  # type: ignore[index]
 
-    compared = [("mpc", "ipopt"), ("mpc", settings.multistart), ("greedy", "ipopt")]
+    compared = [
+        ("mpc", "ipopt"),
+        ("mpc", settings.multistart),
+        ("greedy", "ipopt"),
+        ("greedy", "mpc H=1"),
+    ]
     found = [disagreements(by_ic, a, b) for a, b in compared if a in labels and b in labels]
     listed = sorted({k for d in found for k in (*d.a_only, *d.b_only)})
     dis_cols = ["class", "index"] + [f"{lab} {w}" for lab in labels for w in ("final", "end")]

@@ -62,13 +62,17 @@ class Run:
 
 def run_controllers(scenario: Any, cfg: ReportConfig) -> list[Run]:
     """Run every controller of ``cfg`` on ``scenario``; a missing or failing one is kept with
-    its reason (never dropped silently)."""
+    its reason (never dropped silently). With both ``greedy`` and ``mpc``, ``mpc (H=1)`` runs
+    beside the paper's law: our coupled one-step model, a different law at the same horizon."""
     from trajopt.controllers import make_controller
     from trajopt.simulate import simulate
 
     runs: list[Run] = []
-    for name in cfg.controllers:
-        horizon = cfg.horizon if name in ("mpc", "ipopt") else None
+    todo = [(name, cfg.horizon if name in ("mpc", "ipopt") else None) for name in cfg.controllers]
+    if "greedy" in cfg.controllers and "mpc" in cfg.controllers and cfg.horizon != 1:
+        # the paper's law beside our coupled one-step model: two different laws at H = 1
+        todo.insert(cfg.controllers.index("greedy") + 1, ("mpc", 1))
+    for name, horizon in todo:
         label = f"{name} (H={horizon})" if horizon else name
         run = Run(name, label, horizon)
         t0 = time.perf_counter()

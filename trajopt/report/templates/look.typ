@@ -47,6 +47,7 @@
   v(0.3cm)
   text(12pt, weight: "bold", fill: accent)[Contents]
   outline(title: none, depth: 2, indent: auto)
+  pagebreak()
 }
 
 #let report(
@@ -94,8 +95,7 @@
   set heading(numbering: "1.1.")
   show heading: set text(fill: accent)
   show heading.where(level: 1): it => {
-    pagebreak(weak: true)
-    v(0.2cm)
+    v(0.5cm, weak: true)
     text(15pt, it)
     v(0.15cm)
   }
