@@ -1,0 +1,433 @@
+"""DecentralizedMPC: each agent solves its own conv(SO(3)) horizon program from its neighbours'
+messages, coordinated by a few damped Jacobi (or Gauss-Seidel) sweeps per step.
+
+``docs/formulation.md`` section 14 derives it. Per step, every agent
+
+1. rolls its shifted plan out from its state (its nominal) and broadcasts it with its position
+   trust radius;
+2. builds ConvexMPC's step program restricted to its own variables (:mod:`.program`): its lifted
+   attitudes under the LMI, positions, inputs, dynamics, bounds and trust regions, every bearing
+   term that involves it (the edges it measures and the edges that measure it) and the
+   separation rows of the pairs that can bind, its neighbours' variables held at their latest
+   broadcast;
+3. runs ``sweeps`` rounds of: solve, then ``x_i <- x_i + gamma (x_i* - x_i)``, broadcast (Jacobi,
+   ``gamma = 1/2``: every coupling term is pairwise, so each sweep is a descent step of the
+   centralized step program and keeps the separation rows satisfied); or, with
+   ``coordination="gauss-seidel"``, one colour class of the coupling graph after another with
+   ``gamma = 1``;
+4. applies the first input of its final iterate.
+
+The agents are computed in groups (:class:`~.group.AgentGroup`): one in process, or one per
+partition on Dask workers (``client=``), exchanging only the messages of the agents on their
+boundaries (:mod:`.distributed`). The controller itself only routes messages and returns inputs;
+the simulator owns the plant.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from trajopt.controllers.convex.model import (
+    BEARING_MODELS,
+    SEPARATION_PENALTY,
+    cos_floor,
+    separation_price,
+)
+from trajopt.controllers.decentralized.group import AgentGroup, TeamSpec
+from trajopt.controllers.decentralized.program import Limits
+from trajopt.controllers.decentralized.solvers import agent_solver_names
+from trajopt.errors import InputError
+from trajopt.scenario import Scenario, check_horizon
+from trajopt.simulate import State
+
+Array = np.ndarray
+
+COORDINATIONS = ("jacobi", "gauss-seidel")
+SQRT3 = float(np.sqrt(3.0))
+
+
+def partition_agents(points: Array, parts: int) -> list[Array]:
+    """Split agents into ``parts`` groups of near-equal size by recursive coordinate bisection of
+    ``points (n, 3)`` (the desired positions: the measured graph is geometric there, so few
+    edges cross a cut). Deterministic; each group's ids sorted."""
+    points = np.asarray(points, dtype=float)
+    n = len(points)
+    if not 1 <= parts <= n:
+        raise InputError(f"partitions must be in 1..{n}, got {parts!r}")
+
+    def split(ids: Array, k: int) -> list[Array]:
+        if k == 1:
+            return [np.sort(ids)]
+        k1 = k // 2
+        ax = int(np.argmax(np.ptp(points[ids], axis=0)))
+        order = ids[np.argsort(points[ids, ax], kind="stable")]
+        cut = int(round(len(ids) * k1 / k))
+        return split(order[:cut], k1) + split(order[cut:], k - k1)
+
+    return split(np.arange(n), int(parts))
+
+
+def colour_classes(n: int, pairs: Array) -> Array:
+    """A proper colouring ``(n,)`` of the graph with edges ``pairs (q, 2)``: greedy in order of
+    decreasing degree (agents of one colour share no coupling term)."""
+    nbrs: list[list[int]] = [[] for _ in range(n)]
+    for i, j in np.asarray(pairs, dtype=np.int64).reshape(-1, 2).tolist():
+        if i != j:
+            nbrs[i].append(j)
+            nbrs[j].append(i)
+    colour = np.full(n, -1, dtype=np.int64)
+    for i in sorted(range(n), key=lambda a: -len(nbrs[a])):
+        used = {int(colour[j]) for j in nbrs[i] if colour[j] >= 0}
+        c = 0
+        while c in used:
+            c += 1
+        colour[i] = c
+    return colour
+
+
+class DecentralizedMPC:
+    """Decentralized convex MPC (module docstring; ``docs/formulation.md`` section 14).
+
+    Parameters
+    ----------
+    horizon : int
+        Stages H >= 1 of every agent's program.
+    sweeps : int
+        Coordination rounds per step (each agent solves its program once per round).
+    coordination : {"jacobi", "gauss-seidel"}
+        Damped Jacobi (all agents at once) or Gauss-Seidel over colour classes of the coupling
+        graph.
+    damping : float, optional
+        The step ``gamma`` of ``x_i <- x_i + gamma (x_i* - x_i)``: 1/2 for Jacobi (the largest
+        with a descent guarantee for pairwise coupling), 1 for Gauss-Seidel.
+    bearing_model : {"coupled", "joint", "split"}
+        ConvexMPC's bearing model (``docs/formulation.md`` 10.2).
+    trust_radius : float
+        Agent i's planned positions stay within ``trust_radius x`` its shortest current edge of
+        the nominal, per coordinate.
+    safety : float
+        Pairs are kept ``safety x`` the smallest initial distance between two agents apart
+        (ConvexMPC's separation rows with their exact penalty), for every pair that can come
+        that close within the horizon.
+    solver : str
+        A registered agent solver (:func:`~.solvers.register_agent_solver`): ``"clarabel"``
+        (one persistent Clarabel solver per agent) or ``"clarabel-block"``.
+    partitions : int
+        Groups the agents are computed in (recursive coordinate bisection of the desired
+        positions); with ``client`` each group runs on a Dask worker.
+    client : dask.distributed.Client, optional
+        Run the groups as actors on this client's workers (:mod:`.distributed`).
+    solver_options : dict, optional
+        Extra Clarabel settings.
+
+    Notes
+    -----
+    Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was),
+    ``agent_statuses`` (counts over all agent solves), ``failed_agents`` (agent -> failed
+    solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
+    ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
+    ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
+    ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
+    call and its data hand-over), ``guarded_pairs``, ``wall_time``.
+
+    Examples
+    --------
+    >>> from trajopt import scenario as S
+    >>> from trajopt.simulate import simulate
+    >>> sc = S.paper_rigid(0)
+    >>> tr = simulate(sc, DecentralizedMPC(horizon=2, sweeps=2), steps=3)
+    >>> tr.status.tolist(), bool(tr.bearing_error[-1] < tr.bearing_error[0])
+    (['optimal', 'optimal', 'optimal'], True)
+    >>> sorted(tr.info[0]["agent_statuses"].items())
+    [('optimal', 14)]
+    """
+
+    name = "dmpc"
+
+    def __init__(
+        self,
+        horizon: int = 10,
+        sweeps: int = 3,
+        coordination: str = "jacobi",
+        damping: float | None = None,
+        bearing_model: str = "coupled",
+        trust_radius: float = 0.25,
+        safety: float = 0.3,
+        solver: str = "clarabel",
+        partitions: int = 1,
+        client: Any = None,
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        self.horizon = check_horizon(horizon)
+        if isinstance(sweeps, bool) or not isinstance(sweeps, int | np.integer) or sweeps < 1:
+            raise InputError(f"sweeps must be an integer >= 1, got {sweeps!r}")
+        self.sweeps = int(sweeps)
+        if coordination not in COORDINATIONS:
+            raise InputError(f"coordination must be one of {COORDINATIONS}, got {coordination!r}")
+        self.coordination = coordination
+        if damping is None:
+            damping = 0.5 if coordination == "jacobi" else 1.0
+        if not 0 < damping <= 1:
+            raise InputError(f"damping must be in (0, 1], got {damping!r}")
+        self.damping = float(damping)
+        if bearing_model not in BEARING_MODELS:
+            raise InputError(
+                f"bearing_model must be one of {BEARING_MODELS}, got {bearing_model!r}"
+            )
+        self.bearing_model = bearing_model
+        if not trust_radius > 0:
+            raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
+        self.trust_radius = float(trust_radius)
+        if not 0 <= safety < 1:
+            raise InputError(f"safety must be in [0, 1), got {safety!r}")
+        self.safety = float(safety)
+        if solver not in agent_solver_names():
+            raise InputError(f"solver must be one of {agent_solver_names()}, got {solver!r}")
+        self.solver = solver
+        if isinstance(partitions, bool) or not isinstance(partitions, int | np.integer):
+            raise InputError(f"partitions must be an integer >= 1, got {partitions!r}")
+        if partitions < 1:
+            raise InputError(f"partitions must be an integer >= 1, got {partitions!r}")
+        self.partitions = int(partitions)
+        self.client = client
+        self.solver_options = dict(solver_options or {})
+        self.scenario: Scenario | None = None
+        self.groups: list[Any] = []
+        #: The last step's plans of every agent: ``p (H, n, 3)``, ``X (H, n, 3, 3)``.
+        self.plan: dict[str, Array] | None = None
+
+    # ------------------------------------------------------------------ build
+    def reset(self, scenario: Scenario) -> None:
+        """Partition the team and start every agent without a plan."""
+        s = scenario
+        n = s.n
+        if self.partitions > n:
+            raise InputError(f"partitions must be at most the {n} agents, got {self.partitions}")
+        tree = cKDTree(s.positions)
+        d0, _ = tree.query(s.positions, k=2)
+        self.d_safe = self.safety * float(d0[:, 1].min())
+        lim = Limits(
+            eps=float(s.step),
+            W1=np.asarray(s.W1, dtype=float),
+            W2=np.asarray(s.W2, dtype=float),
+            v_max=float(s.v_max),
+            omega_max=float(s.omega_max),
+            cos_floor=cos_floor(s.step, s.omega_max),
+            dsafe=self.d_safe,
+            price=separation_price(SEPARATION_PENALTY, self.d_safe),
+        )
+        self.spec = TeamSpec(
+            n=n,
+            horizon=self.horizon,
+            edges=np.asarray(s.edges, dtype=np.int64),
+            desired=np.asarray(s.desired_bearings, dtype=float),
+            limits=lim,
+            bearing_model=self.bearing_model,
+            trust_radius=self.trust_radius,
+        )
+        pts = s.desired_positions if s.desired_positions is not None else s.positions
+        self.parts = partition_agents(pts, self.partitions)
+        self._drop_groups()
+        if self.client is None:
+            self.groups = [
+                AgentGroup(self.spec, ids, self.solver, self.solver_options) for ids in self.parts
+            ]
+        else:
+            from trajopt.controllers.decentralized.distributed import start_groups
+
+            self.groups = start_groups(
+                self.client, self.spec, self.parts, self.solver, self.solver_options
+            )
+        self._edge_halo = [np.asarray(h, dtype=np.int64) for h in self._call_all("edge_halo_ids")]
+        self.scenario = scenario
+        self.plan = None
+
+    def _drop_groups(self) -> None:
+        self.groups = []
+
+    # ------------------------------------------------------------------ group calls
+    def _call_all(self, method: str, args: list[tuple] | None = None, kwargs=None) -> list[Any]:
+        """``method`` on every group (in parallel on Dask), results in group order."""
+        args = args if args is not None else [()] * len(self.groups)
+        kwargs = kwargs if kwargs is not None else [{}] * len(self.groups)
+        if self.client is None:
+            return [
+                getattr(g, method)(*a, **k)
+                for g, a, k in zip(self.groups, args, kwargs, strict=True)
+            ]
+        from trajopt.controllers.decentralized.distributed import call_all
+
+        return call_all(self.groups, method, args, kwargs)
+
+    # ------------------------------------------------------------------ routing
+    def _guarded_pairs(self, P: Array, rho: Array, positions: Array) -> Array:
+        """Pairs ``(q, 2)``, ``i < j``, whose separation rows can bind this step: those closer
+        than ``dsafe + sqrt3 (rho_i + rho_j) + 2 eps sqrt3 v_max`` at some nominal stage
+        ``0..H-1`` (farther rows are implied by the trust boxes; section 14). Candidates come
+        from the current positions within the reach of H bounded steps."""
+        lim = self.spec.limits
+        H = self.horizon
+        step_reach = 2.0 * lim.eps * SQRT3 * lim.v_max
+        reach = H * step_reach + 2.0 * SQRT3 * float(rho.max()) + lim.dsafe
+        cand = cKDTree(positions).query_pairs(reach, output_type="ndarray")
+        if not len(cand):
+            return np.zeros((0, 2), dtype=np.int64)
+        cand = np.sort(cand, axis=1)
+        i, j = cand[:, 0], cand[:, 1]
+        d = np.linalg.norm(P[:H, i] - P[:H, j], axis=-1).min(axis=0)
+        keep = d < lim.dsafe + SQRT3 * (rho[i] + rho[j]) + step_reach
+        return cand[keep]
+
+    def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
+        """Inputs ``v, omega (n, 3)`` for the current state and the step's ``info``."""
+        t0 = time.perf_counter()
+        rounds = self.begin(state)
+        for select in rounds:
+            self.run_round(select)
+        v, w, info = self.end()
+        info["wall_time"] = time.perf_counter() - t0
+        return v, w, info
+
+    # ------------------------------------------------------------------ phases of a step
+    def begin(self, state: State) -> list:
+        """Phases 1-2 of a step: every agent's nominal and trust radius, the guarded pairs, the
+        halos, every agent's program. Returns the coordination rounds (each ``None``: every
+        agent, or a boolean mask of the agents of one colour) for :meth:`run_round`."""
+        if self.scenario is None:
+            raise RuntimeError("DecentralizedMPC.step called before reset")
+        sp = self.spec
+        n, H = sp.n, self.horizon
+        pos, rot = state.positions, state.rotations
+        parts = self.parts
+        res = self._call_all(
+            "begin_step",
+            [(pos[ids], rot[ids], pos[eh]) for ids, eh in zip(parts, self._edge_halo, strict=True)],
+        )
+        P = np.empty((H + 1, n, 3))
+        R = np.empty((H + 1, n, 3, 3))
+        rho = np.empty(n)
+        for ids, r in zip(parts, res, strict=True):
+            P[:, ids], R[:, ids], rho[ids] = r["P"], r["R"], r["rho"]
+        pairs = self._guarded_pairs(P, rho, pos)
+        partner, used = slots_of(n, pairs)
+        halos, bounds, args = [], [], []
+        heard = np.zeros(n, bool)
+        for ids, eh in zip(parts, self._edge_halo, strict=True):
+            mine = np.zeros(n, bool)
+            mine[ids] = True
+            h = np.union1d(eh, partner[ids][used[ids]]).astype(np.int64)
+            h = h[~mine[h]]
+            halos.append(h)
+            heard[h] = True
+        for ids, h in zip(parts, halos, strict=True):
+            b = np.flatnonzero(heard[ids])
+            bounds.append(ids[b])
+            args.append((h, P[:, h], R[:, h], rho[h], partner[ids], used[ids], b))
+        #: The step's routing and messages (for diagnostics): nominal ``P, R``, trust radii
+        #: ``rho``, guarded ``pairs``, each group's ``halos``.
+        self.last_step = {"P": P, "R": R, "rho": rho, "pairs": pairs, "halos": halos}
+        self._halos, self._bounds = halos, bounds
+        self._p_it = np.zeros((H, n, 3))
+        self._X_it = np.zeros((H, n, 3, 3))
+        self._gather(self._call_all("setup", args))
+        if self.coordination == "jacobi":
+            rounds: list = [None] * self.sweeps
+        else:
+            coupling = np.concatenate([np.sort(np.asarray(sp.edges), axis=1), pairs])
+            colour = colour_classes(n, coupling)
+            self.last_step["colours"] = colour
+            rounds = [colour == c for c in range(int(colour.max()) + 1)] * self.sweeps
+        self.last_step["rounds"] = len(rounds)
+        return rounds
+
+    def _gather(self, results: list) -> None:
+        for bd, r in zip(self._bounds, results, strict=True):
+            self._p_it[:, bd], self._X_it[:, bd] = r["p"], r["X"]
+
+    def run_round(self, select: Array | None = None) -> None:
+        """One coordination round: the agents ``select`` (a boolean mask; every agent when
+        ``None``) solve with their neighbours' latest iterates held and move by ``damping``."""
+        sel = [None if select is None else np.flatnonzero(select[ids]) for ids in self.parts]
+        args = [
+            (self._p_it[:, h], self._X_it[:, h], s, self.damping)
+            for h, s in zip(self._halos, sel, strict=True)
+        ]
+        self._gather(self._call_all("sweep", args))
+
+    def iterate(self) -> dict[str, Array]:
+        """Every agent's current iterate: ``X (H, n, 3, 3)``, ``v, omega, p (H, n, 3)``."""
+        n, H = self.spec.n, self.horizon
+        out = {k: np.empty((H, n, 3)) for k in ("v", "omega", "p")}
+        out["X"] = np.empty((H, n, 3, 3))
+        for ids, r in zip(self.parts, self._call_all("full_iterate"), strict=True):
+            for k in out:
+                out[k][:, ids] = r[k]
+        return out
+
+    def end(self) -> tuple[Array, Array, dict[str, Any]]:
+        """Phase 4: every agent's first input, its plan kept, the step's ``info``."""
+        n, H = self.spec.n, self.horizon
+        fin = self._call_all("finish")
+        v = np.empty((n, 3))
+        w = np.empty((n, 3))
+        statuses: Counter = Counter()
+        failed: dict[int, int] = {}
+        fallback: list[int] = []
+        iters: list[int] = []
+        walls: list[float] = []
+        solver_time = 0.0
+        plan_p = np.empty((H, n, 3))
+        plan_X = np.empty((H, n, 3, 3))
+        for ids, f in zip(self.parts, fin, strict=True):
+            v[ids], w[ids] = f["v"], f["w"]
+            plan_p[:, ids], plan_X[:, ids] = f["plan_p"], f["plan_X"]
+            statuses.update(f["statuses"])
+            failed.update(f["failed"])
+            fallback += f["fallback"]
+            iters += f["iterations"]
+            walls += f["walls"]
+            solver_time += f["solve_time"]
+        self.plan = {"p": plan_p, "X": plan_X}
+        bad = sorted(s for s in statuses if s != "optimal")
+        solves = sum(statuses.values())
+        info: dict[str, Any] = {
+            "status": "optimal" if not bad else bad[0],
+            "agent_statuses": dict(statuses),
+            "failed_agents": {int(a): int(c) for a, c in sorted(failed.items())},
+            "fallback_agents": sorted(int(a) for a in fallback),
+            "sweeps": self.sweeps,
+            "rounds": self.last_step["rounds"],
+            "iterations": float(np.median(iters)) if iters else -1,
+            "solver_time": solver_time,
+            "agent_solve_time": solver_time / max(1, solves),
+            "agent_wall_median": float(np.median(walls)) if walls else None,
+            "agent_wall_total": float(np.sum(walls)),
+            "guarded_pairs": int(len(self.last_step["pairs"])),
+        }
+        return v, w, info
+
+
+def slots_of(n: int, pairs: Array) -> tuple[Array, Array]:
+    """Each agent's separation slots for the guarded ``pairs (q, 2)``: partner ids ``(n, s)``
+    (sorted) and the mask of used slots, ``s`` the most pairs of one agent."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    both = both[np.lexsort((both[:, 1], both[:, 0]))]
+    count = np.bincount(both[:, 0], minlength=n)
+    smax = int(count.max(initial=0))
+    partner = np.zeros((n, smax), dtype=np.int64)
+    used = np.zeros((n, smax), dtype=bool)
+    if len(both):
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        slot = np.arange(len(both)) - start[both[:, 0]]
+        partner[both[:, 0], slot] = both[:, 1]
+        used[both[:, 0], slot] = True
+    return partner, used
+
+
+__all__ = ["COORDINATIONS", "DecentralizedMPC", "colour_classes", "partition_agents", "slots_of"]
