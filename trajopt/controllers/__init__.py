@@ -17,6 +17,7 @@ from trajopt.scenario import check_horizon
 __all__ = [
     "BearingGradient",
     "ConvexMPC",
+    "DecentralizedMPC",
     "GreedyRelaxation",
     "IpoptMPC",
     "LQRBaseline",
@@ -25,7 +26,7 @@ __all__ = [
 ]
 
 #: Command-line names of the controllers.
-CONTROLLERS = ("greedy", "mpc", "ipopt", "gradient", "lqr")
+CONTROLLERS = ("greedy", "mpc", "ipopt", "gradient", "lqr", "dmpc")
 
 
 def __getattr__(name: str) -> Any:
@@ -34,6 +35,10 @@ def __getattr__(name: str) -> Any:
         from trajopt.controllers import convex
 
         return getattr(convex, name)
+    if name == "DecentralizedMPC":
+        from trajopt.controllers.decentralized import DecentralizedMPC
+
+        return DecentralizedMPC
     if name == "IpoptMPC":
         from trajopt.controllers.ipopt import IpoptMPC
 
@@ -46,7 +51,8 @@ def __getattr__(name: str) -> Any:
 
 
 def make_controller(name: str, horizon: int | None = None, **options: Any):
-    """A controller by its command-line name; ``horizon`` applies to ``mpc`` and ``ipopt``.
+    """A controller by its command-line name; ``horizon`` applies to ``mpc``, ``ipopt`` and
+    ``dmpc``.
 
     ``horizon`` may be any integer type (``int``, ``numpy.int64``, ...). An option the
     controller does not take raises ``ValueError`` naming the controller and the option.
@@ -55,7 +61,7 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
         raise InputError(f"unknown controller '{name}' (choose {', '.join(CONTROLLERS)})")
     if horizon is not None:
         horizon = check_horizon(horizon)
-        if name not in ("mpc", "ipopt"):
+        if name not in ("mpc", "ipopt", "dmpc"):
             raise InputError(f"controller '{name}' takes no horizon")
         options["horizon"] = horizon
     cls = {
@@ -64,6 +70,7 @@ def make_controller(name: str, horizon: int | None = None, **options: Any):
         "ipopt": "IpoptMPC",
         "gradient": "BearingGradient",
         "lqr": "LQRBaseline",
+        "dmpc": "DecentralizedMPC",
     }[name]
     import trajopt.controllers as mod
 
