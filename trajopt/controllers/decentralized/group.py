@@ -28,17 +28,30 @@ from numpy.typing import NDArray
 
 from trajopt.controllers.convex.model import nominal_rollout
 from trajopt.controllers.decentralized.program import (
+    NU0,
     Limits,
+    StagePrograms,
     bearing_terms,
     from_stage,
+    least_slacks,
+    set_slots,
     set_sweep_data,
     stage_programs,
     to_stage,
+    with_capacity,
 )
 from trajopt.controllers.decentralized.solvers import make_agent_solver
 from trajopt.lie import vee
 
 Array = np.ndarray
+SQRT3 = float(np.sqrt(3.0))
+#: Re-solves of one agent per round for separation rows its solution violated.
+MAX_ACTIVATIONS = 4
+
+
+def _rows_of(prog: StagePrograms, rows: Array) -> StagePrograms:
+    """The programs of the agents ``rows`` (copies)."""
+    return StagePrograms(**{k: getattr(prog, k)[rows] for k in prog.__dataclass_fields__})
 
 
 @dataclass(frozen=True)
@@ -54,6 +67,7 @@ class TeamSpec:
     limits: Limits
     bearing_model: str
     trust_radius: float
+    lazy_pairs: bool = True
 
 
 class AgentGroup:
@@ -86,6 +100,7 @@ class AgentGroup:
         self.edge_halo = ends[~mine[ends]]
         self._plan_v: Array | None = None
         self._plan_w: Array | None = None
+        self._kept_pairs = np.zeros(0, dtype=np.int64)
 
     def edge_halo_ids(self) -> Array:
         """:attr:`edge_halo` (a method, so that it can be called on a Dask actor)."""
@@ -96,6 +111,7 @@ class AgentGroup:
         """Forget the plans (a new run)."""
         self._plan_v = None
         self._plan_w = None
+        self._kept_pairs = np.zeros(0, dtype=np.int64)
 
     def begin_step(self, positions: Array, rotations: Array, halo_positions: Array) -> dict:
         """The owned agents' nominals and trust radii from their states ``positions (n_o, 3)``,
@@ -133,22 +149,27 @@ class AgentGroup:
         halo_P: Array,
         halo_R: Array,
         halo_rho: Array,
-        slot_partner: Array,
-        slot_used: Array,
+        cand_partner: Array,
+        cand_used: Array,
         boundary: Array | None = None,
     ) -> dict[str, Array]:
         """Build the owned agents' step programs from the messages of the agents ``halo``
         (global ids; their nominal ``halo_P (H+1, n_h, 3)``, ``halo_R`` and trust radii) and
-        the guarded pairs: ``slot_partner (n_o, q)`` global ids, ``slot_used (n_o, q)``.
+        the pairs whose separation rows can bind: ``cand_partner (n_o, q)`` global ids,
+        ``cand_used (n_o, q)``. A candidate pair enters an agent's program when its row is
+        near binding at the nominal, when it was in the program at the last step, or when the
+        agent's solution violates it (then the agent solves again: :meth:`sweep`); with
+        ``spec.lazy_pairs`` false every candidate is in from the start.
         ``boundary``: rows of the owned agents other groups hear (all by default); returns
         their initial iterates (:meth:`iterates`), as :meth:`sweep` does after each sweep."""
         sp = self.spec
+        lim = sp.limits
         n_o = len(self.owned)
+        H = sp.horizon
         self.halo = np.asarray(halo, dtype=np.int64)
         loc = np.full(sp.n, -1, dtype=np.int64)
         loc[self.owned] = np.arange(n_o)
         loc[self.halo] = n_o + np.arange(len(self.halo))
-        self._loc = loc
         Pn = np.concatenate([self._P, halo_P], axis=1)
         Rn = np.concatenate([self._R, halo_R], axis=1)
         e = np.asarray(sp.edges)[self._edge_rows]
@@ -158,37 +179,90 @@ class AgentGroup:
         bt = bearing_terms(
             sp.bearing_model, Pn, Rn, el, np.asarray(sp.desired)[self._edge_rows], n_o
         )
-        slot_used = np.asarray(slot_used, dtype=bool)
-        part = np.where(slot_used, loc[np.asarray(slot_partner, dtype=np.int64)], 0)
-        if (part[slot_used] < 0).any():  # pragma: no cover
+        used = np.asarray(cand_used, dtype=bool)
+        glob = np.where(used, np.asarray(cand_partner, dtype=np.int64), 0)
+        part = np.where(used, loc[glob], 0)
+        if (part[used] < 0).any():  # pragma: no cover
             raise RuntimeError("a guarded partner's message is missing")
-        H = sp.horizon
         own_P = np.swapaxes(self._P, 0, 1)  # (n_o, H+1, 3)
         diff = own_P[:, None, :H] - np.swapaxes(Pn, 0, 1)[part][:, :, :H]  # (n_o, q, H, 3)
         nrm = np.linalg.norm(diff, axis=-1, keepdims=True)
-        dirs = np.where(slot_used[..., None, None], diff / np.where(nrm > 0, nrm, 1.0), 0.0)
+        dirs = np.where(used[..., None, None], diff / np.where(nrm > 0, nrm, 1.0), 0.0)
+        # which candidates start in the programs
+        if sp.lazy_pairs:
+            gap = np.einsum(
+                "bqka,bqka->bqk", dirs, own_P[:, None, 1:] - np.swapaxes(Pn, 0, 1)[part][:, :, 1:]
+            )
+            near = (gap - lim.dsafe).min(axis=-1) < 2.0 * lim.eps * SQRT3 * lim.v_max
+            keys = self.owned[:, None] * sp.n + glob
+            active = used & (near | np.isin(keys, self._kept_pairs))
+        else:
+            active = used.copy()
+        self._cand = {"glob": glob, "part": part, "dirs": dirs, "used": used}
+        self._active = active
         Rb = np.swapaxes(self._R, 0, 1)
         vb = np.swapaxes(self._vbar, 0, 1)
-        self._prog = stage_programs(sp.limits, Rb, own_P, vb, self._rho, bt, dirs, slot_used)
-        self._bt, self._dirs, self._used, self._part = bt, dirs, slot_used, part
-        self._Rb, self._vb = Rb, vb
+        self._Rb, self._vb, self._bt = Rb, vb, bt
+        cap = int(active.sum(axis=1).max(initial=0))
+        self._prog = stage_programs(lim, Rb, own_P, vb, self._rho, bt, cap)
+        self._compact(np.arange(n_o))
         # the initial iterate: the nominal itself (feasible for every agent's program)
-        wq = vee(np.swapaxes(Rb[:, :-1], -1, -2) @ Rb[:, 1:]) / sp.limits.eps
-        zero_slack = np.zeros((n_o, H, slot_used.shape[1]))
-        x, u = to_stage(Rb, Rb[:, 1:], vb, wq, own_P[:, 1:], zero_slack)
+        wq = vee(np.swapaxes(Rb[:, :-1], -1, -2) @ Rb[:, 1:]) / lim.eps
+        x, u = to_stage(Rb, Rb[:, 1:], vb, wq, own_P[:, 1:], np.zeros((n_o, H, cap)))
         x[:, 0, 9:] = own_P[:, 0]
         self._x, self._u = x, u
         # every agent starts at its nominal: the program of the first round
-        set_sweep_data(self._prog, sp.limits, Rb, vb, bt, dirs, slot_used, part, Pn[1:], Rn[1:])
+        self._hold(Pn[1:], Rn[1:])
         self._ok = np.zeros(n_o, dtype=bool)
         self._statuses: Counter = Counter()
         self._failed: dict[int, int] = {}
         self._iters: list[int] = []
         self._walls: list[float] = []
         self._solve_time = 0.0
+        self._activations = 0
         self.solver.new_step()
         self._boundary = None if boundary is None else np.asarray(boundary, dtype=np.int64)
         return self.iterates(self._boundary)
+
+    def _compact(self, rows: Array) -> None:
+        """The slots of the agents ``rows``: their active candidates, in candidate order."""
+        c = self._cand
+        cap = self._prog.capacity
+        if not hasattr(self, "_slot_part") or self._slot_part.shape[1] != cap:
+            n_o = len(self.owned)
+            H = self.spec.horizon
+            self._slot_part = np.zeros((n_o, cap), dtype=np.int64)
+            self._slot_dirs = np.zeros((n_o, cap, H, 3))
+            self._slot_used = np.zeros((n_o, cap), dtype=bool)
+            rows = np.arange(n_o)
+        if not cap or not len(rows):
+            return
+        order = np.argsort(~self._active[rows], axis=1, kind="stable")[:, :cap]
+        take = np.take_along_axis
+        self._slot_used[rows] = take(self._active[rows], order, axis=1)
+        self._slot_part[rows] = take(c["part"][rows], order, axis=1)
+        self._slot_dirs[rows] = take(c["dirs"][rows], order[..., None, None], axis=1)
+        set_slots(
+            self._prog, self.spec.limits, self._Rb, self._vb, rows,
+            self._slot_dirs[rows], self._slot_used[rows],
+        )  # fmt: skip
+
+    def _hold(self, p_it: Array, X_it: Array) -> None:
+        """The data of the programs that depend on the held iterates of the local agents."""
+        set_sweep_data(
+            self._prog, self.spec.limits, self._Rb, self._vb, self._bt, self._slot_dirs,
+            self._slot_used, self._slot_part, p_it, X_it,
+        )  # fmt: skip
+
+    def _violated(self, rows: Array, x: Array, p_it: Array) -> Array:
+        """``(len(rows), q)`` mask of the candidate rows not in the programs that the
+        solutions ``x (b, H+1, 12)`` of the agents ``rows`` violate (partners held)."""
+        c = self._cand
+        lim = self.spec.limits
+        pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3): partner at stage k + 1
+        gap = np.einsum("bqka,bqka->bqk", c["dirs"][rows], x[:, None, 1:, 9:] - pj)
+        tol = 1e-7 * max(1.0, lim.dsafe)
+        return c["used"][rows] & ~self._active[rows] & ((gap - lim.dsafe).min(axis=-1) < -tol)
 
     def iterates(self, which: Array | None = None) -> dict[str, Array]:
         """The owned agents' current iterates ``p (H, k, 3)``, ``X (H, k, 3, 3)`` (all owned, or
@@ -217,42 +291,75 @@ class AgentGroup:
         """One Jacobi (or, with ``select`` a colour class and ``gamma = 1``, Gauss-Seidel) update
         of the owned agents ``select`` (rows; all by default) with the halo's latest iterates
         ``halo_p (H, n_h, 3)``, ``halo_X (H, n_h, 3, 3)`` held; returns the boundary agents'
-        new iterates."""
+        new iterates.
+
+        An agent whose solution violates a candidate separation row that is not in its program
+        gets that row and solves again (at most :data:`MAX_ACTIVATIONS` times): its final
+        answer then meets every candidate row, so it is also the optimum of the program with
+        all of them."""
         own = self.iterates()
         p_it = np.concatenate([own["p"], halo_p], axis=1)
         X_it = np.concatenate([own["X"], halo_X], axis=1)
-        sp = self.spec
-        set_sweep_data(
-            self._prog,
-            sp.limits,
-            self._Rb,
-            self._vb,
-            self._bt,
-            self._dirs,
-            self._used,
-            self._part,
-            p_it,
-            X_it,
-        )
+        self._hold(p_it, X_it)
         rows = np.arange(len(self.owned)) if select is None else np.asarray(select, np.int64)
         if not len(rows):
             return self.iterates(self._boundary)
-        sol = self.solver.solve(self._prog, self.owned, rows, self.settings)
-        good = np.array([s in ("optimal", "optimal_inaccurate") for s in sol.status], bool)
-        for s in sol.status:
-            self._statuses[s] += 1
+        H = self.spec.horizon
+        nx, nu = self._x.shape[-1], self._u.shape[-1]
+        xs = np.full((len(rows), H + 1, nx), np.nan)
+        us = np.full((len(rows), H, nu), np.nan)
+        good = np.zeros(len(rows), dtype=bool)
+        todo = np.arange(len(rows))
+        for attempt in range(MAX_ACTIVATIONS + 1):
+            sol = self.solver.solve(self._prog, self.owned, rows[todo], self.settings)
+            ok = np.array([s in ("optimal", "optimal_inaccurate") for s in sol.status], bool)
+            self._record(rows[todo], sol)
+            if us.shape[-1] != sol.u.shape[-1]:  # the programs grew slots
+                us = np.pad(us, [(0, 0), (0, 0), (0, sol.u.shape[-1] - us.shape[-1])])
+            xs[todo], us[todo], good[todo] = sol.x, sol.u, ok
+            if not self.spec.lazy_pairs or attempt == MAX_ACTIVATIONS:
+                break
+            viol = self._violated(rows[todo[ok]], sol.x[ok], p_it)
+            again = todo[ok][viol.any(axis=1)]
+            if not len(again):
+                break
+            self._activate(rows[again], viol[viol.any(axis=1)])
+            self._hold(p_it, X_it)
+            todo = again
+        upd = rows[good]
+        if self._u.shape[-1] != us.shape[-1]:
+            self._u = np.pad(self._u, [(0, 0), (0, 0), (0, us.shape[-1] - self._u.shape[-1])])
+        self._x[upd] += gamma * (xs[good] - self._x[upd])
+        self._u[upd] += gamma * (us[good] - self._u[upd])
+        self._ok[upd] = True
+        return self.iterates(self._boundary)
+
+    def _record(self, rows: Array, sol) -> None:
         for r, s in zip(rows.tolist(), sol.status, strict=True):
+            self._statuses[s] += 1
             if s != "optimal":
                 a = int(self.owned[r])
                 self._failed[a] = self._failed.get(a, 0) + 1
         self._iters += [int(i) for i in sol.iterations]
-        self._solve_time += float(np.sum(sol.solve_time))
         self._walls += [float(t) for t in sol.wall_time]
-        upd = rows[good]
-        self._x[upd] += gamma * (sol.x[good] - self._x[upd])
-        self._u[upd] += gamma * (sol.u[good] - self._u[upd])
-        self._ok[upd] = True
-        return self.iterates(self._boundary)
+        self._solve_time += float(np.sum(sol.solve_time))
+
+    def _activate(self, rows: Array, mask: Array) -> None:
+        """Put the candidates ``mask (len(rows), q)`` into the programs of the agents ``rows``
+        (growing every program's slot capacity if needed; the iterates' slacks are re-derived
+        for the new slot order)."""
+        self._active[rows] |= mask
+        self._activations += int(mask.sum())
+        need = int(self._active[rows].sum(axis=1).max(initial=0))
+        lim = self.spec.limits
+        if need > self._prog.capacity:
+            self._prog = with_capacity(self._prog, need, lim.price)
+            self._compact(np.arange(len(self.owned)))
+            pad = need - (self._u.shape[-1] - NU0)
+            self._u = np.pad(self._u, [(0, 0), (0, 0), (0, pad)])
+        else:
+            self._compact(rows)
+        self._u[rows] = least_slacks(_rows_of(self._prog, rows), self._x[rows], self._u[rows])
 
     # ------------------------------------------------------------------ phase 4
     def finish(self) -> dict[str, Any]:
@@ -269,6 +376,8 @@ class AgentGroup:
         v[:, back] = self._vbar[:, back]
         w[:, back] = self._wbar[:, back]
         self._plan_v, self._plan_w = v, w
+        keys = self.owned[:, None] * self.spec.n + self._cand["glob"]
+        self._kept_pairs = np.sort(keys[self._active])
         return {
             "v": v[0].copy(),
             "w": w[0].copy(),
@@ -280,6 +389,8 @@ class AgentGroup:
             "iterations": self._iters,
             "solve_time": self._solve_time,
             "walls": self._walls,
+            "pairs_in_programs": int(self._active.sum()),
+            "activations": self._activations,
         }
 
     def program(self):

@@ -307,20 +307,18 @@ def stage_programs(
     vbar: Array,
     rho: Array,
     bearing: BearingTerms,
-    slot_dirs: Array,
-    slot_used: NDArray[np.bool_],
+    capacity: int,
 ) -> StagePrograms:
-    """The owned agents' programs about their nominal (everything but the per-sweep data).
+    """The owned agents' programs about their nominal, with ``capacity`` separation slots, all
+    unused (:func:`set_slots` fills them; the rows that depend on the neighbours' iterates are
+    set per sweep by :func:`set_sweep_data`).
 
     ``Rn (B, H+1, 3, 3)``, ``Pn (B, H+1, 3)`` the owned agents' nominal (stage 0 the current
-    state), ``vbar (B, H, 3)`` its velocities, ``rho (B,)`` the position trust radii,
-    ``slot_dirs (B, q, H, 3)`` the separation direction of each slot's row at stage ``k + 1``
-    (the pair's nominal direction at stage k), ``slot_used (B, q)``. The separation rows' lower
-    bounds, ``q`` and ``const`` are set per sweep by :func:`set_sweep_data`.
+    state), ``vbar (B, H, 3)`` its velocities, ``rho (B,)`` the position trust radii.
     """
     nb, H1 = Pn.shape[:2]
     H = H1 - 1
-    nq = slot_dirs.shape[1]
+    nq = int(capacity)
     nu, nc = NU0 + nq, NC0 + 2 * nq
     eps = lim.eps
     Rk, Rk1 = Rn[:, :-1], Rn[:, 1:]
@@ -367,17 +365,7 @@ def stage_programs(
     C[:, :H, 9, :9] = Qk.reshape(nb, H, 9)
     D[:, :, 9, 6:9] = 1.0
     lo[:, :H, 9] = lim.cos_floor + np.trace(Qk, axis1=-2, axis2=-1)
-    if nq:
-        g = np.swapaxes(slot_dirs, 1, 2) * slot_used[:, None, :, None]  # (B, H, q, 3)
-        gR = np.einsum("bkqa,bkac->bkqc", g, Rk)  # g' Rbar_k
-        rs = NC0 + 2 * np.arange(nq)
-        C[:, :H, rs, 9:12] = g
-        C[:, :H, rs, :9] = eps * np.einsum("bkqc,bkd->bkqcd", gR, vbar).reshape(nb, H, nq, 9)
-        D[:, :, rs, 0:3] = eps * gR
-        D[:, :, rs, NU0 + np.arange(nq)] = 1.0
-        D[:, :, rs + 1, NU0 + np.arange(nq)] = 1.0
-        lo[:, :H, rs + 1] = 0.0
-        lo[:, :H, rs] = 0.0  # set per sweep for the used slots
+    _empty_slots(D, lo, np.arange(nq), H)
     F0 = np.broadcast_to(_LIFT_C0, (nb, H, ND)).copy()
     F = np.zeros((nb, H, ND, NX))
     F[..., :9] = _LIFT_G @ left_mul(Rk1)
@@ -397,8 +385,76 @@ def stage_programs(
         F0=F0,
         F=F,
         const=np.zeros(nb),
-        slots=np.asarray(slot_used.sum(axis=1), dtype=np.int64),
+        slots=np.zeros(nb, dtype=np.int64),
     )
+
+
+def _empty_slots(D: Array, lo: Array, slots: Array, H: int) -> None:
+    """Slots ``slots`` unused: their rows read ``sigma >= 0`` (twice)."""
+    rs = NC0 + 2 * np.asarray(slots)
+    D[:, :, rs, NU0 + np.asarray(slots)] = 1.0
+    D[:, :, rs + 1, NU0 + np.asarray(slots)] = 1.0
+    lo[:, :H, rs] = 0.0
+    lo[:, :H, rs + 1] = 0.0
+
+
+def with_capacity(prog: StagePrograms, capacity: int, price: float) -> StagePrograms:
+    """``prog`` with at least ``capacity`` separation slots (the new ones unused, their slacks
+    priced at ``price``)."""
+    old = prog.capacity
+    if capacity <= old:
+        return prog
+    add = capacity - old
+    H = prog.horizon
+
+    def pad(a: Array, axes: dict[int, int], value: float = 0.0) -> Array:
+        width = [(0, 0)] * a.ndim
+        for ax, w in axes.items():
+            width[ax] = (0, w)
+        return np.pad(a, width, constant_values=value)
+
+    r = pad(prog.r, {2: add}, price)
+    new = StagePrograms(
+        x0=prog.x0, A=prog.A, B=pad(prog.B, {3: add}), b=prog.b, Q=prog.Q, q=prog.q,
+        R=pad(prog.R, {2: add, 3: add}), r=r, C=pad(prog.C, {2: 2 * add}),
+        D=pad(prog.D, {2: 2 * add, 3: add}), lo=pad(prog.lo, {2: 2 * add}, -np.inf),
+        hi=pad(prog.hi, {2: 2 * add}, np.inf), F0=prog.F0, F=prog.F, const=prog.const,
+        slots=prog.slots,
+    )  # fmt: skip
+    _empty_slots(new.D, new.lo, np.arange(old, capacity), H)
+    return new
+
+
+def set_slots(
+    prog: StagePrograms,
+    lim: Limits,
+    Rn: Array,
+    vbar: Array,
+    rows: NDArray[np.int_],
+    slot_dirs: Array,
+    slot_used: NDArray[np.bool_],
+) -> None:
+    """Write the separation slots of the agents ``rows`` (in place): ``slot_dirs (b, q, H, 3)``
+    the direction of each slot's row at stage ``k + 1`` (the pair's nominal direction at stage
+    k), ``slot_used (b, q)`` (used slots first; ``q`` the program's capacity). The rows' lower
+    bounds depend on the partners' iterates (:func:`set_sweep_data`)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    nq = prog.capacity
+    if not len(rows) or not nq:
+        return
+    H = prog.horizon
+    g = np.swapaxes(slot_dirs, 1, 2) * slot_used[:, None, :, None]  # (b, H, q, 3)
+    gR = np.einsum("bkqa,bkac->bkqc", g, Rn[rows, :-1])  # g' Rbar_k
+    rs = NC0 + 2 * np.arange(nq)
+    Cs = prog.C[rows, :H]  # copies (fancy indexing), written back
+    Cs[:, :, rs, 9:12] = g
+    RV = np.einsum("bkqc,bkd->bkqcd", gR, vbar[rows]).reshape(len(rows), H, nq, 9)
+    Cs[:, :, rs, :9] = lim.eps * RV
+    prog.C[rows, :H] = Cs
+    Ds = prog.D[rows]
+    Ds[:, :, rs, 0:3] = lim.eps * gR
+    prog.D[rows] = Ds
+    prog.slots[rows] = slot_used.sum(axis=1)
 
 
 def set_sweep_data(
@@ -543,10 +599,12 @@ __all__ = [
     "least_slacks",
     "left_mul",
     "sep_row",
+    "set_slots",
     "set_sweep_data",
     "stage_objective",
     "stage_programs",
     "stage_violations",
     "structure",
     "to_stage",
+    "with_capacity",
 ]
