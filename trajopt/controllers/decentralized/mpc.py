@@ -98,10 +98,13 @@ class DecentralizedMPC:
     horizon : int
         Stages H >= 1 of every agent's program.
     sweeps : int
-        Coordination rounds per step (each agent solves its program once per round).
-    coordination : {"jacobi", "gauss-seidel"}
-        Damped Jacobi (all agents at once) or Gauss-Seidel over colour classes of the coupling
-        graph.
+        Sweeps per step (each agent solves its program once per sweep).
+    coordination : {"gauss-seidel", "jacobi"}
+        Gauss-Seidel over colour classes of the coupling graph (the agents of one colour at
+        once, then the next colour: one round per colour) or damped Jacobi (all agents at once,
+        one round per sweep). Gauss-Seidel with 2 sweeps is the default: it reached bearing
+        error 1e-6 in at most 1.33x the centralized steps on the measured scenarios, at two
+        solves per agent and step (``docs/formulation.md`` section 14).
     damping : float, optional
         The step ``gamma`` of ``x_i <- x_i + gamma (x_i* - x_i)``: 1/2 for Jacobi (the largest
         with a descent guarantee for pairwise coupling), 1 for Gauss-Seidel.
@@ -116,7 +119,13 @@ class DecentralizedMPC:
         that close within the horizon.
     solver : str
         A registered agent solver (:func:`~.solvers.register_agent_solver`): ``"clarabel"``
-        (one persistent Clarabel solver per agent) or ``"clarabel-block"``.
+        (one persistent Clarabel solver per agent), ``"clarabel-block"``, or ``"ipm"``
+        (``trajopt.solvers``' batched interior-point method, where installed).
+    lazy_pairs : bool
+        Put a pair's separation rows into an agent's program only when they are near binding
+        at the nominal, were there at the last step, or the agent's solution violates them
+        (then it solves again): the answers are those of the programs with every pair that can
+        bind, from smaller programs. ``False``: every such pair from the start.
     partitions : int
         Groups the agents are computed in (recursive coordinate bisection of the desired
         positions); with ``client`` each group runs on a Dask worker.
@@ -133,7 +142,9 @@ class DecentralizedMPC:
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
     ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
-    call and its data hand-over), ``guarded_pairs``, ``wall_time``.
+    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
+    ``pair_rows_in_programs`` (agent-pair slots the programs held at the end, two per pair in
+    both programs), ``pair_activations`` (slots added after a violation), ``wall_time``.
 
     Examples
     --------
@@ -152,13 +163,14 @@ class DecentralizedMPC:
     def __init__(
         self,
         horizon: int = 10,
-        sweeps: int = 3,
-        coordination: str = "jacobi",
+        sweeps: int = 2,
+        coordination: str = "gauss-seidel",
         damping: float | None = None,
         bearing_model: str = "coupled",
         trust_radius: float = 0.25,
         safety: float = 0.3,
         solver: str = "clarabel",
+        lazy_pairs: bool = True,
         partitions: int = 1,
         client: Any = None,
         solver_options: dict[str, Any] | None = None,
@@ -189,6 +201,7 @@ class DecentralizedMPC:
         if solver not in agent_solver_names():
             raise InputError(f"solver must be one of {agent_solver_names()}, got {solver!r}")
         self.solver = solver
+        self.lazy_pairs = bool(lazy_pairs)
         if isinstance(partitions, bool) or not isinstance(partitions, int | np.integer):
             raise InputError(f"partitions must be an integer >= 1, got {partitions!r}")
         if partitions < 1:
@@ -229,6 +242,7 @@ class DecentralizedMPC:
             limits=lim,
             bearing_model=self.bearing_model,
             trust_radius=self.trust_radius,
+            lazy_pairs=self.lazy_pairs,
         )
         pts = s.desired_positions if s.desired_positions is not None else s.positions
         self.parts = partition_agents(pts, self.partitions)
@@ -381,6 +395,7 @@ class DecentralizedMPC:
         iters: list[int] = []
         walls: list[float] = []
         solver_time = 0.0
+        in_programs = activations = 0
         plan_p = np.empty((H, n, 3))
         plan_X = np.empty((H, n, 3, 3))
         for ids, f in zip(self.parts, fin, strict=True):
@@ -392,6 +407,8 @@ class DecentralizedMPC:
             iters += f["iterations"]
             walls += f["walls"]
             solver_time += f["solve_time"]
+            in_programs += f["pairs_in_programs"]
+            activations += f["activations"]
         self.plan = {"p": plan_p, "X": plan_X}
         bad = sorted(s for s in statuses if s != "optimal")
         solves = sum(statuses.values())
@@ -408,6 +425,8 @@ class DecentralizedMPC:
             "agent_wall_median": float(np.median(walls)) if walls else None,
             "agent_wall_total": float(np.sum(walls)),
             "guarded_pairs": int(len(self.last_step["pairs"])),
+            "pair_rows_in_programs": in_programs,
+            "pair_activations": activations,
         }
         return v, w, info
 
