@@ -1,0 +1,190 @@
+"""Benchmarks of the decentralized convex MPC (issue 14), for ``trajopt bench``.
+
+:func:`bench_decentralized` returns the JSON block ``decentralized``:
+
+* ``agent_median_s``: one agent's solve at 7 agents (``paper_rigid(0)``), H = 10: the median
+  wall time of an agent-program solve (the solver call and its data hand-over), over the agent
+  solves of every step of a closed-loop run; measured side by side in the same process with the
+  centralized fast ConvexMPC step on the same states (``central_fast_median_s``, and
+  ``agent_speedup_vs_central``, their ratio);
+* ``scaling``: rows ``agents, horizon, median_s, peak_memory_mb`` (plus the sweeps, colour
+  rounds, guarded pairs and the solver's share) of a whole team step on
+  :func:`~trajopt.scenario.sparse_rigid` teams, median over a few closed-loop steps; cases
+  predicted (log-log fit of the measured ones) to exceed the budget are recorded as skipped with
+  the prediction;
+* ``scaling_exponent``: the least-squares exponent of team-step time against N.
+
+Timings depend on the machine's load (:func:`trajopt.bench.machine_info` is stored with them).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from trajopt.bench import machine_info, peak_memory_mb, reset_peak_memory
+from trajopt.scenario import sparse_rigid
+
+#: Targets of issue 14 (reported beside the measurements, never asserted in a test).
+TARGETS = {
+    "agent_median_s": 5e-3,
+    "agent_speedup_vs_central": 17.0,
+    "n1000_h10_s": 1.0,
+    "scaling_exponent": 1.15,
+}
+#: Levels: the team sizes of the scaling rows, closed-loop steps per row, per-row budget (s).
+LEVELS = {
+    "full": {"agents": (7, 30, 100, 300, 1000), "steps": 3, "states": 12, "budget_s": 900.0},
+    "quick": {"agents": (7, 30, 100, 300), "steps": 2, "states": 6, "budget_s": 300.0},
+    "report": {"agents": (7, 15, 30), "steps": 1, "states": 3, "budget_s": 30.0},
+}
+
+
+def _median(xs: list[float]) -> float | None:
+    return float(np.median(xs)) if xs else None
+
+
+def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str, Any]:
+    """Agent solves of :class:`DecentralizedMPC` and centralized fast ConvexMPC steps on the
+    same closed-loop states of ``paper_rigid(0)``, interleaved step by step (each controller
+    from its own previous plan, after one untimed warm-up step)."""
+    from trajopt import scenario as S
+    from trajopt.controllers.convex import ConvexMPC
+    from trajopt.controllers.decentralized import DecentralizedMPC
+    from trajopt.simulate import State, simulate
+
+    sc = S.paper_rigid(0)
+    tr = simulate(sc, ConvexMPC(horizon=horizon), steps=states)
+    seq = [State(k, tr.positions[k], tr.rotations[k]) for k in range(len(tr.positions))]
+    cen = ConvexMPC(horizon=horizon)
+    dec = DecentralizedMPC(horizon=horizon, **options)
+    for c in (cen, dec):
+        c.reset(sc)
+        c.step(seq[0])
+        c.reset(sc)
+    cen_t, dec_t, agent_wall, agent_solver, rounds = [], [], [], [], []
+    for st in seq:
+        t = time.perf_counter()
+        cen.step(st)
+        cen_t.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        _, _, info = dec.step(st)
+        dec_t.append(time.perf_counter() - t)
+        agent_wall.append(info["agent_wall_median"])
+        agent_solver.append(info["agent_solve_time"])
+        rounds.append(info["rounds"])
+    a, c = _median(agent_wall), _median(cen_t)
+    return {
+        "agents": sc.n,
+        "horizon": horizon,
+        "states": len(seq),
+        "agent_median_s": a,
+        "agent_solver_median_s": _median(agent_solver),
+        "central_fast_median_s": c,
+        "agent_speedup_vs_central": (c / a) if a and c else None,
+        "team_step_median_s": _median(dec_t),
+        "rounds": _median(rounds),
+        "central_times_s": cen_t,
+        "team_times_s": dec_t,
+    }
+
+
+def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any) -> dict:
+    """Median wall time of a whole team step of :class:`DecentralizedMPC` on ``sparse_rigid(n,
+    seed)`` over ``steps`` closed-loop steps, and the peak memory of the case."""
+    from trajopt.controllers.decentralized import DecentralizedMPC
+    from trajopt.simulate import simulate
+
+    sc, graph = sparse_rigid(n, seed)
+    c = DecentralizedMPC(horizon=horizon, **options)
+    reset = reset_peak_memory()
+    tr = simulate(sc, c, steps=steps)
+    times = [float(i["wall_time"]) for i in tr.info]
+    return {
+        "agents": n,
+        "horizon": horizon,
+        "median_s": _median(times),
+        "peak_memory_mb": peak_memory_mb(),
+        "peak_memory_is_per_case": reset,
+        "steps": len(times),
+        "times_s": times,
+        "solver_median_s": _median([float(i["solver_time"]) for i in tr.info]),
+        "agent_wall_median_s": _median([i["agent_wall_median"] for i in tr.info]),
+        "agent_wall_share": _median([i["agent_wall_total"] / i["wall_time"] for i in tr.info]),
+        "rounds": [i["rounds"] for i in tr.info],
+        "guarded_pairs": [i["guarded_pairs"] for i in tr.info],
+        "statuses": [str(s) for s in tr.status],
+        "edges": int(sc.m),
+        "graph_degree": graph.get("degree"),
+    }
+
+
+def fit_agents_exponent(rows: list[dict]) -> dict[str, float] | None:
+    """Least squares ``log t = a + b log N`` over the measured rows; ``b`` is the exponent."""
+    pts = [(r["agents"], r["median_s"]) for r in rows if r.get("median_s")]
+    if len(pts) < 2:
+        return None
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    b, a = np.polyfit(x, y, 1)
+    resid = y - (a + b * x)
+    return {
+        "exponent": float(b),
+        "log_intercept": float(a),
+        "rms_log_residual": float(np.sqrt(np.mean(resid**2))),
+        "points": len(pts),
+    }
+
+
+def bench_decentralized(
+    level: str = "quick",
+    horizon: int = 10,
+    progress: Callable[[str], None] | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The ``decentralized`` block of ``trajopt bench`` at ``level`` (:data:`LEVELS`);
+    ``options`` go to :class:`DecentralizedMPC` (its defaults otherwise)."""
+    cfg = LEVELS[level]
+    say = progress or (lambda s: None)
+    out: dict[str, Any] = {"level": level, "options": dict(options), "targets": TARGETS}
+    out["machine_before"] = machine_info()
+    say(f"decentralized: agent solves at 7 agents, H = {horizon} ...")
+    agent = bench_agent(cfg["states"], horizon, **options)
+    out.update({k: agent[k] for k in ("agent_median_s", "agent_solver_median_s")})
+    out["central_fast_median_s"] = agent["central_fast_median_s"]
+    out["agent_speedup_vs_central"] = agent["agent_speedup_vs_central"]
+    out["agent"] = agent
+    rows: list[dict] = []
+    for n in cfg["agents"]:
+        fit = fit_agents_exponent(rows)
+        if fit is not None:
+            pred = math.exp(fit["log_intercept"]) * n ** fit["exponent"]
+            if pred * cfg["steps"] > cfg["budget_s"]:
+                skipped = {"median_s": None, "peak_memory_mb": None, "skipped": True}
+                rows.append({"agents": n, "horizon": horizon, **skipped, "predicted_s": pred})
+                say(f"decentralized N={n}: skipped (predicted {pred:.3g} s per step)")
+                continue
+        say(f"decentralized N={n}, H={horizon} ...")
+        rows.append(scaling_case(n, horizon, cfg["steps"], **options))
+        say(f"decentralized N={n}: median {rows[-1]['median_s']:.3g} s per team step")
+    out["scaling"] = rows
+    fit = fit_agents_exponent(rows)
+    out["scaling_fit"] = fit
+    out["scaling_exponent"] = None if fit is None else fit["exponent"]
+    big = next((r for r in rows if r["agents"] == 1000), None)
+    out["n1000_h10_s"] = None if big is None else big.get("median_s")
+    out["machine_after"] = machine_info()
+    return out
+
+
+__all__ = [
+    "LEVELS",
+    "TARGETS",
+    "bench_agent",
+    "bench_decentralized",
+    "fit_agents_exponent",
+    "scaling_case",
+]
