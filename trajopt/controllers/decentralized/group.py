@@ -113,9 +113,17 @@ class AgentGroup:
         self._plan_w = None
         self._kept_pairs = np.zeros(0, dtype=np.int64)
 
-    def begin_step(self, positions: Array, rotations: Array, halo_positions: Array) -> dict:
+    def begin_step(
+        self,
+        positions: Array,
+        rotations: Array,
+        halo_positions: Array,
+        nearest: Array | None = None,
+    ) -> dict:
         """The owned agents' nominals and trust radii from their states ``positions (n_o, 3)``,
-        ``rotations (n_o, 3, 3)`` and the current positions of :attr:`edge_halo`."""
+        ``rotations (n_o, 3, 3)``, the current positions of :attr:`edge_halo` and each owned
+        agent's distance to its nearest other agent ``nearest (n_o,)`` (sensed; ``None``: not
+        used)."""
         sp, H, n_o = self.spec, self.spec.horizon, len(self.owned)
         if self._plan_v is None or self._plan_w is None:
             v = np.zeros((H, n_o, 3))
@@ -127,7 +135,8 @@ class AgentGroup:
         self._vbar, self._wbar = v, w
         self._P, self._R = P, R
         # trust radius: trust_radius x the shortest current edge the agent measures or is
-        # measured by (the centralized model uses the team's shortest edge)
+        # measured by, or its distance to the nearest agent if shorter (the centralized model
+        # uses the team's shortest edge)
         where = np.full(sp.n, -1, dtype=np.int64)
         where[self.owned] = np.arange(n_o)
         where[self.edge_halo] = n_o + np.arange(len(self.edge_halo))
@@ -139,6 +148,8 @@ class AgentGroup:
             loc = where[e[:, col]]
             ok = loc < n_o
             np.minimum.at(shortest, loc[ok], d[ok])
+        if nearest is not None:
+            shortest = np.minimum(shortest, np.asarray(nearest, dtype=float))
         self._rho = sp.trust_radius * shortest
         return {"P": P, "R": R, "rho": self._rho}
 

@@ -54,7 +54,14 @@ SQRT3 = float(np.sqrt(3.0))
 def partition_agents(points: Array, parts: int) -> list[Array]:
     """Split agents into ``parts`` groups of near-equal size by recursive coordinate bisection of
     ``points (n, 3)`` (the desired positions: the measured graph is geometric there, so few
-    edges cross a cut). Deterministic; each group's ids sorted."""
+    edges cross a cut). Deterministic; each group's ids sorted.
+
+    Examples
+    --------
+    >>> pts = np.array([[0.0, 0, 0], [5, 0, 0], [0.1, 0, 0], [5.1, 0, 0], [2.4, 0, 0]])
+    >>> [g.tolist() for g in partition_agents(pts, 2)]
+    [[0, 2], [1, 3, 4]]
+    """
     points = np.asarray(points, dtype=float)
     n = len(points)
     if not 1 <= parts <= n:
@@ -74,7 +81,15 @@ def partition_agents(points: Array, parts: int) -> list[Array]:
 
 def colour_classes(n: int, pairs: Array) -> Array:
     """A proper colouring ``(n,)`` of the graph with edges ``pairs (q, 2)``: greedy in order of
-    decreasing degree (agents of one colour share no coupling term)."""
+    decreasing degree (agents of one colour share no coupling term).
+
+    Examples
+    --------
+    A path 0 - 1 - 2 - 3 and a triangle 4 - 5 - 6:
+
+    >>> colour_classes(7, [(0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (4, 6)]).tolist()
+    [1, 0, 1, 0, 0, 1, 2]
+    """
     nbrs: list[list[int]] = [[] for _ in range(n)]
     for i, j in np.asarray(pairs, dtype=np.int64).reshape(-1, 2).tolist():
         if i != j:
@@ -111,8 +126,9 @@ class DecentralizedMPC:
     bearing_model : {"coupled", "joint", "split"}
         ConvexMPC's bearing model (``docs/formulation.md`` 10.2).
     trust_radius : float
-        Agent i's planned positions stay within ``trust_radius x`` its shortest current edge of
-        the nominal, per coordinate.
+        Agent i's planned positions stay within ``trust_radius x`` its shortest current edge,
+        or its distance to the nearest agent if that is shorter, of the nominal, per
+        coordinate.
     safety : float
         Pairs are kept ``safety x`` the smallest initial distance between two agents apart
         (ConvexMPC's separation rows with their exact penalty), for every pair that can come
@@ -318,9 +334,13 @@ class DecentralizedMPC:
         n, H = sp.n, self.horizon
         pos, rot = state.positions, state.rotations
         parts = self.parts
+        nearest = cKDTree(pos).query(pos, k=2)[0][:, 1]  # what each agent senses
         res = self._call_all(
             "begin_step",
-            [(pos[ids], rot[ids], pos[eh]) for ids, eh in zip(parts, self._edge_halo, strict=True)],
+            [
+                (pos[ids], rot[ids], pos[eh], nearest[ids])
+                for ids, eh in zip(parts, self._edge_halo, strict=True)
+            ],
         )
         P = np.empty((H + 1, n, 3))
         R = np.empty((H + 1, n, 3, 3))
@@ -433,7 +453,14 @@ class DecentralizedMPC:
 
 def slots_of(n: int, pairs: Array) -> tuple[Array, Array]:
     """Each agent's separation slots for the guarded ``pairs (q, 2)``: partner ids ``(n, s)``
-    (sorted) and the mask of used slots, ``s`` the most pairs of one agent."""
+    (sorted) and the mask of used slots, ``s`` the most pairs of one agent.
+
+    Examples
+    --------
+    >>> partner, used = slots_of(3, [(0, 1), (0, 2)])
+    >>> partner.tolist(), used.tolist()
+    ([[1, 2], [0, 0], [0, 0]], [[True, True], [True, False], [True, False]])
+    """
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     both = np.concatenate([pairs, pairs[:, ::-1]])
     both = both[np.lexsort((both[:, 1], both[:, 0]))]
