@@ -71,7 +71,14 @@ _LIFT_G, _LIFT_C0 = lift_rows()
 
 
 def left_mul(R: Array) -> Array:
-    """``L (..., 9, 9)`` with ``vec(R Y) = L vec(Y)`` (row-major vec)."""
+    """``L (..., 9, 9)`` with ``vec(R Y) = L vec(Y)`` (row-major vec).
+
+    Examples
+    --------
+    >>> R, Y = np.arange(9.0).reshape(3, 3), np.eye(3)[::-1]
+    >>> bool(np.array_equal(left_mul(R) @ Y.ravel(), (R @ Y).ravel()))
+    True
+    """
     L = np.einsum("...ab,cd->...acbd", R, np.eye(3))
     return L.reshape(R.shape[:-2] + (9, 9))
 
@@ -211,20 +218,38 @@ class BearingTerms:
         ``p_it (H, n_local, 3)``, ``X_it (H, n_local, 3, 3)`` held (stages 1..H)."""
         H, no = self.H, self.n_owned
         oe, ie = self.out_e, self.in_e
-        c_out = self.r[:, oe] + np.einsum("keab,keb->kea", self.J[:, oe], p_it[:, self.tails[oe]])
+        c_out = self.r[:, oe] + _mv(self.J[:, oe], p_it[:, self.tails[oe]])
         hi = self.heads[ie]
         c_in = (
             self.r[:, ie]
-            - np.einsum("keab,keb->kea", self.J[:, ie], p_it[:, hi])
-            - np.einsum("keab,keb->kea", self.K[:, ie], X_it[:, hi].reshape(H, -1, 9))
+            - _mv(self.J[:, ie], p_it[:, hi])
+            - _mv(self.K[:, ie], X_it[:, hi].reshape(H, -1, 9))
         )
-        g_out = np.einsum("keai,kea->eki", self.D_out, c_out).reshape(len(oe), -1)
-        g_in = np.einsum("keai,kea->eki", self.D_in, c_in).reshape(len(ie), -1)
+        g_out = np.swapaxes(_mv(np.swapaxes(self.D_out, -1, -2), c_out), 0, 1)
+        g_in = np.swapaxes(_mv(np.swapaxes(self.D_in, -1, -2), c_in), 0, 1)
+        g_out, g_in = g_out.reshape(len(oe), -1), g_in.reshape(len(ie), -1)
         q = self.lin - (self.inc_out @ g_out + self.inc_in @ g_in).reshape(no, H, NX)
         cc_out = 0.5 * np.einsum("kea,kea->e", c_out, c_out)
         cc_in = 0.5 * np.einsum("kea,kea->e", c_in, c_in)
         const = self.inc_out @ cc_out + self.inc_in @ cc_in
         return q, np.asarray(const, dtype=float).reshape(no)
+
+
+def _mv(M: Array, x: Array) -> Array:
+    """Batched ``M @ x`` over the leading axes."""
+    return np.matmul(M, x[..., None])[..., 0]
+
+
+def _gram(D: Array, p_only: bool = False) -> Array:
+    """``D^T D`` per stage and edge of ``D (H, m, 3, 12)``, as ``(m, H, 12, 12)``; with
+    ``p_only`` only the position block is nonzero (the measured end's ``D = [0, -J]``)."""
+    Dt = np.swapaxes(D, 0, 1)  # (m, H, 3, 12)
+    if not p_only:
+        return np.matmul(np.swapaxes(Dt, -1, -2), Dt)
+    G = np.zeros(Dt.shape[:2] + (NX, NX))
+    Jt = Dt[..., 9:]
+    G[..., 9:, 9:] = np.matmul(np.swapaxes(Jt, -1, -2), Jt)
+    return G
 
 
 def _incidence(rows: Array, n: int) -> sp.csr_matrix:
@@ -252,19 +277,19 @@ def bearing_terms(
     in_e = np.flatnonzero(tails < n_owned)
     Rk = Rn[1:]  # (H, n_local, 3, 3)
     # K_e L(Rbar_i): (K vec(R M))_s = sum_{a c} K[s, 3a + c] sum_b R_ab M_bc
-    KL = np.einsum(
-        "kesac,keab->kesbc", K[:, out_e].reshape(H, -1, 3, 3, 3), Rk[:, heads[out_e]]
-    ).reshape(H, -1, 3, 9)
+    Rt = np.swapaxes(Rk[:, heads[out_e]], -1, -2)[:, :, None]  # (H, m, 1, 3, 3)
+    KL = np.matmul(Rt, K[:, out_e].reshape(H, -1, 3, 3, 3)).reshape(H, -1, 3, 9)
     D_out = np.concatenate([KL, J[:, out_e]], axis=-1)
     D_in = np.concatenate([np.zeros((H, len(in_e), 3, 9)), -J[:, in_e]], axis=-1)
     inc_out = _incidence(heads[out_e], n_owned)
     inc_in = _incidence(tails[in_e], n_owned)
-    G_out = np.einsum("keai,keaj->ekij", D_out, D_out).reshape(len(out_e), -1)
-    G_in = np.einsum("keai,keaj->ekij", D_in, D_in).reshape(len(in_e), -1)
+    G_out = _gram(D_out).reshape(len(out_e), -1)
+    G_in = _gram(D_in, p_only=True).reshape(len(in_e), -1)
     Q = (inc_out @ G_out + inc_in @ G_in).reshape(n_owned, H, NX, NX)
     lin = np.zeros((n_owned, H, NX))
     # <lin, vec X> = <lin, L(Rbar) vec M> = <L(Rbar)^T lin, vec M>
-    lin[..., :9] = np.einsum("knj,knji->nki", lin_X[:, :n_owned], left_mul(Rk[:, :n_owned]))
+    lm = np.matmul(lin_X[:, :n_owned, None, :], left_mul(Rk[:, :n_owned]))[..., 0, :]
+    lin[..., :9] = np.swapaxes(lm, 0, 1)
     return BearingTerms(
         H=H,
         n_owned=n_owned,
