@@ -354,6 +354,24 @@ def test_closed_loop_contract_small_teams(make):
     assert all(sum(i["agent_statuses"].values()) >= sc.n for i in tr.info)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [30, 100])
+def test_closed_loop_contract_sparse_teams(n):
+    """sparse_rigid(n, 0) at H = 3: bearing error 1e-6 within twice ConvexMPC's steps (within
+    the 400-step budget where ConvexMPC does not reach it: measured, it stalls at 48 on
+    sparse_rigid(30, 0)), no pair ever closer than 0.95 of the safety distance."""
+    sc, _ = S.sparse_rigid(n, seed=0)
+    budget = 400
+    ref = simulate(sc, ConvexMPC(horizon=3), steps=budget, stop_tol=1e-6)
+    n_ref = ref.steps_to(1e-6)
+    c = DecentralizedMPC(horizon=3)
+    tr = simulate(sc, c, steps=budget if n_ref is None else 2 * n_ref, stop_tol=1e-6)
+    n_dec = tr.steps_to(1e-6)
+    assert n_dec is not None, (n_ref, tr.final_error)
+    assert n_ref is None or n_dec <= 2 * n_ref, (n_ref, n_dec)
+    assert _min_pair(tr) >= 0.95 * c.d_safe
+
+
 # --------------------------------------------------------------------------- API
 def test_registry_and_horizon():
     c = make_controller("dmpc", 4, sweeps=2)
