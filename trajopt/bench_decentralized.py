@@ -12,7 +12,9 @@
   :func:`~trajopt.scenario.sparse_rigid` teams, median over a few closed-loop steps; cases
   predicted (log-log fit of the measured ones) to exceed the budget are recorded as skipped with
   the prediction;
-* ``scaling_exponent``: the least-squares exponent of team-step time against N.
+* ``scaling_exponent``: the least-squares exponent of team-step time against N, and
+  ``scaling_cpu_exponent`` the same for the process's CPU time (on a shared machine the wall
+  time also measures the other processes' load).
 
 Timings depend on the machine's load (:func:`trajopt.bench.machine_info` is stored with them).
 """
@@ -67,13 +69,16 @@ def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str
         c.step(seq[0])
         c.reset(sc)
     cen_t, dec_t, agent_wall, agent_solver, rounds = [], [], [], [], []
+    cen_cpu, dec_cpu = [], []
     for st in seq:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         cen.step(st)
         cen_t.append(time.perf_counter() - t)
-        t = time.perf_counter()
+        cen_cpu.append(time.process_time() - c)
+        t, c = time.perf_counter(), time.process_time()
         _, _, info = dec.step(st)
         dec_t.append(time.perf_counter() - t)
+        dec_cpu.append(time.process_time() - c)
         agent_wall.append(info["agent_wall_median"])
         agent_solver.append(info["agent_solve_time"])
         rounds.append(info["rounds"])
@@ -87,6 +92,8 @@ def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str
         "central_fast_median_s": c,
         "agent_speedup_vs_central": (c / a) if a and c else None,
         "team_step_median_s": _median(dec_t),
+        "central_cpu_median_s": _median(cen_cpu),
+        "team_step_cpu_median_s": _median(dec_cpu),
         "rounds": _median(rounds),
         "central_times_s": cen_t,
         "team_times_s": dec_t,
@@ -108,6 +115,7 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
         "agents": n,
         "horizon": horizon,
         "median_s": _median(times),
+        "cpu_median_s": _median([float(i["cpu_time"]) for i in tr.info]),
         "peak_memory_mb": peak_memory_mb(),
         "peak_memory_is_per_case": reset,
         "steps": len(times),
@@ -123,9 +131,10 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
     }
 
 
-def fit_agents_exponent(rows: list[dict]) -> dict[str, float] | None:
-    """Least squares ``log t = a + b log N`` over the measured rows; ``b`` is the exponent."""
-    pts = [(r["agents"], r["median_s"]) for r in rows if r.get("median_s")]
+def fit_agents_exponent(rows: list[dict], key: str = "median_s") -> dict[str, float] | None:
+    """Least squares ``log t = a + b log N`` over the measured rows (``t = row[key]``, the
+    wall time by default; ``"cpu_median_s"``: the CPU time); ``b`` is the exponent."""
+    pts = [(r["agents"], r[key]) for r in rows if r.get(key)]
     if len(pts) < 2:
         return None
     x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
@@ -174,6 +183,9 @@ def bench_decentralized(
     fit = fit_agents_exponent(rows)
     out["scaling_fit"] = fit
     out["scaling_exponent"] = None if fit is None else fit["exponent"]
+    cpu = fit_agents_exponent(rows, "cpu_median_s")
+    out["scaling_cpu_fit"] = cpu
+    out["scaling_cpu_exponent"] = None if cpu is None else cpu["exponent"]
     big = next((r for r in rows if r["agents"] == 1000), None)
     out["n1000_h10_s"] = None if big is None else big.get("median_s")
     out["machine_after"] = machine_info()

@@ -160,7 +160,9 @@ class DecentralizedMPC:
     ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
     call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
     ``pair_rows_in_programs`` (agent-pair slots the programs held at the end, two per pair in
-    both programs), ``pair_activations`` (slots added after a violation), ``wall_time``.
+    both programs), ``pair_activations`` (slots added after a violation), ``wall_time``,
+    ``cpu_time`` (this process's CPU time of the step, every thread: on a shared machine it
+    measures the work where the wall time measures the load).
 
     Examples
     --------
@@ -315,12 +317,13 @@ class DecentralizedMPC:
 
     def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
         """Inputs ``v, omega (n, 3)`` for the current state and the step's ``info``."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rounds = self.begin(state)
         for select in rounds:
             self.run_round(select)
         v, w, info = self.end()
         info["wall_time"] = time.perf_counter() - t0
+        info["cpu_time"] = time.process_time() - c0  # this process (Dask workers not counted)
         return v, w, info
 
     # ------------------------------------------------------------------ phases of a step

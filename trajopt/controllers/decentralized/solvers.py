@@ -652,7 +652,18 @@ _REGISTRY: dict[str, Factory] = {
 
 
 def register_agent_solver(name: str, factory: Factory, replace: bool = False) -> None:
-    """Make ``DecentralizedMPC(solver=name)`` solve its agents with ``factory()``."""
+    """Make ``DecentralizedMPC(solver=name)`` solve its agents with ``factory()``.
+
+    ``factory()`` returns an object with the :class:`AgentSolver` interface. An existing name
+    is refused unless ``replace``.
+
+    Examples
+    --------
+    >>> register_agent_solver("mine", ClarabelAgents)
+    >>> "mine" in agent_solver_names()
+    True
+    >>> unregister_agent_solver("mine")
+    """
     if not isinstance(name, str) or not name:
         raise InputError(f"agent solver name must be a non-empty string, got {name!r}")
     if name in _REGISTRY and not replace:
