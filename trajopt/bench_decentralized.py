@@ -158,7 +158,11 @@ def bench_decentralized(
     ``options`` go to :class:`DecentralizedMPC` (its defaults otherwise)."""
     cfg = LEVELS[level]
     say = progress or (lambda s: None)
+    from trajopt.provenance import code_fingerprint
+
     out: dict[str, Any] = {"level": level, "options": dict(options), "targets": TARGETS}
+    out["code"] = code_fingerprint()
+    out["date"] = time.strftime("%Y-%m-%d %H:%M:%S %z")
     out["machine_before"] = machine_info()
     say(f"decentralized: agent solves at 7 agents, H = {horizon} ...")
     agent = bench_agent(cfg["states"], horizon, **options)
