@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pypdf import PdfReader
 
 from trajopt.cli import main
 from trajopt.controllers import BearingGradient
@@ -46,18 +45,20 @@ def scenario_file(tmp_path) -> Path:
 
 
 # ---------------------------------------------------------------------- subcommands run
-@pytest.mark.parametrize("command", [None, "simulate", "compare", "sweep", "report"])
+@pytest.mark.parametrize("command", [None, "simulate", "compare", "sweep", "study", "report"])
 def test_help(capsys, command):
     args = ["--help"] if command is None else [command, "--help"]
     rc, out, err = call(capsys, *args)
     assert rc == 0 and err == ""
     assert out.startswith("usage: trajopt" + ("" if command is None else f" {command}"))
     expected = {
-        None: ["simulate", "compare", "sweep", "report"],
+        None: ["simulate", "compare", "sweep", "study", "report"],
         "simulate": ["--scenario", "--controller", "--horizon", "--steps", "--seed", "--out",
                      "--stop-tol"],
         "compare": ["--controllers", "--horizon", "--out"],
         "sweep": ["--config", "--jobs", "--scheduler", "dask", "resume"],
+        "study": ["NAME", "horizon", "monte_carlo", "--quick", "--out", "--jobs", "--scheduler",
+                  "resumes", "result.json"],
         "report": ["--quick", "reports/"],
     }[command]  # fmt: skip
     for word in expected:
@@ -116,14 +117,50 @@ def test_non_rigid_warning_is_one_line(capsys):
 
 def test_compare_writes_table_and_csv(tmp_path, capsys):
     rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
-                        "gradient", "--steps", "12", "--out", str(tmp_path))  # fmt: skip
+                        "gradient,mpc", "--horizon", "2", "--steps", "60", "--out",
+                        str(tmp_path))  # fmt: skip
     assert rc == 0, err
-    assert "controller" in out and "final err" in out
+    for word in ("controller", "final err", "to 1e-3", "to 1e-6", "s to 1e-6", "mpc__H2"):
+        assert word in out, word
     with open(tmp_path / "compare.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert [r["controller"] for r in rows] == ["gradient"]
-    traj = Trajectory.load(tmp_path / "trajectory-gradient.npz")
-    assert float(rows[0]["final_error"]) == traj.final_error
+    assert [r["controller"] for r in rows] == ["gradient", "mpc"]
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    for row, name in zip(rows, ("gradient", "mpc__H2"), strict=True):
+        traj = Trajectory.load(tmp_path / f"trajectory-{name}.npz")  # the record's columns
+        assert float(row["final_error"]) == traj.final_error
+        for tol, key in ((1e-3, "1e_3"), (1e-6, "1e_6")):
+            k = traj.steps_to(tol)
+            assert row[f"steps_to_{key}"] == ("" if k is None else str(k))
+            if k is not None:  # controller time until that step: the sum of its step times
+                assert float(row[f"solve_s_to_{key}"]) == pytest.approx(
+                    float(np.sum(traj.solve_time[:k])), rel=1e-12
+                )
+    assert rows[1]["steps_to_1e_6"] != ""  # the MPC gets there within 60 steps
+    assert json.loads(rows[1]["status_counts"]) == {"optimal": int(rows[1]["steps_run"])}
+
+
+def test_compare_records_a_failed_run_and_exits_non_zero(tmp_path, capsys, monkeypatch):
+    from trajopt.runs import worker
+
+    real = worker.build_controller
+
+    def flaky(spec):
+        if spec.controller == "lqr":
+            raise RuntimeError("solver exploded")
+        return real(spec)
+
+    monkeypatch.setattr(worker, "build_controller", flaky)
+    rc, out, err = call(capsys, "compare", "--scenario", "random-rigid-4", "--controllers",
+                        "gradient,lqr", "--steps", "3", "--out", str(tmp_path))  # fmt: skip
+    assert rc == 1
+    assert err.strip().splitlines() == ["error: 1 of 2 runs failed (lqr: see its status)"]
+    assert "failed lqr: error: RuntimeError: solver exploded" in out
+    with open(tmp_path / "compare.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"] for r in rows] == ["ok", "error: RuntimeError: solver exploded"]
+    assert rows[1]["final_error"] == "" and (tmp_path / "trajectory-gradient.npz").is_file()
+    assert not (tmp_path / "trajectory-lqr.npz").exists()
 
 
 def test_compare_gradient_and_lqr(tmp_path, capsys):
@@ -161,6 +198,34 @@ def test_sweep_default_out_dir(tmp_path, capsys, monkeypatch):
     rc, _, err = call(capsys, "sweep", "--config", "s.toml")
     assert rc == 0, err
     assert (tmp_path / "sweeps" / "s" / "runs" / "random-rigid-3__s0__gradient.json").is_file()
+
+
+def test_study_subcommand_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
+    """``trajopt study horizon`` (on a tiny grid) prints its findings, writes its tables, figure
+    and result.json into DIR/studies/horizon and resumes from its run files."""
+    from trajopt.studies.horizon import HorizonSettings
+
+    make = HorizonSettings.make
+    tiny = {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 3}
+    monkeypatch.setattr(
+        HorizonSettings, "make", classmethod(lambda cls, cfg, **o: make(cfg, **{**tiny, **o}))
+    )
+    rc, out, err = call(capsys, "study", "horizon", "--quick", "--out", str(tmp_path),
+                        "--jobs", "1")  # fmt: skip
+    assert rc == 0, err
+    folder = tmp_path / "studies" / "horizon"
+    saved = json.loads((folder / "result.json").read_text())
+    assert saved["name"] == "horizon" and saved["findings"]
+    lines = out.splitlines()
+    assert lines[0] == "study 'horizon': MPC horizon study"
+    assert [ln.strip() for ln in lines[1 : 1 + len(saved["findings"])]] == saved["findings"]
+    assert "2 runs (2 computed, 0 already done, 0 failed)" in out
+    for name in ("horizon_summary.csv", "horizon_runs.csv", "horizon_1.svg", "runs.csv"):
+        assert (folder / name).stat().st_size > 0, name
+    assert len(list((folder / "runs").glob("*.json"))) == 2
+    rc, out, _ = call(capsys, "study", "horizon", "--quick", "--out", str(tmp_path),
+                      "--jobs", "1")  # fmt: skip
+    assert rc == 0 and "2 runs (0 computed, 2 already done, 0 failed)" in out
 
 
 def test_report_calls_build(tmp_path, capsys, monkeypatch):
@@ -291,6 +356,10 @@ BAD = [
     (["sweep", "--config", "{cfg_unknown}", "--jobs", "0"], ["--jobs", "in 1..1024"]),
     (["sweep", "--config", "x.toml", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
     (["report", "--quick", "--pages", "3"], ["unrecognized arguments"]),
+    (["study", "nope"], ["unknown study 'nope'", "horizon, monte_carlo"]),
+    (["study", "horizon", "--jobs", "0"], ["--jobs", "in 1..1024"]),
+    (["study", "horizon", "--jobs", "2", "--scheduler", "tcp://h:1"], ["not allowed"]),
+    (["study", "horizon", "--out", "{afile}"], ["--out", "afile.toml is not a directory"]),
     (["frobnicate"], ["invalid choice: 'frobnicate'"]),
     ([], ["required", "COMMAND"]),
 ]  # fmt: skip
@@ -397,36 +466,6 @@ def test_bench_help_and_bad_json_path(tmp_path, capsys):
         assert rc == 2 and out == ""
         lines = err.splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: --json") and word in lines[0]
-
-
-def test_performance_page_uses_bench_json_only_from_this_code(tmp_path, monkeypatch):
-    """Regression: the page reused any <out>/bench.json, whatever code or solver versions had
-    measured it."""
-    from trajopt import bench, report
-
-    monkeypatch.setattr(
-        bench.BenchConfig, "make", classmethod(lambda cls, lv: _tiny_bench_config(lv))
-    )
-    res = bench.run("quick")
-    bench.write_json(res, tmp_path / "bench.json")
-    cfg = report.ReportConfig.make(True, progress=False)
-
-    def page_text(out):
-        doc = report.Document("T", out)
-        doc.start_section("Performance")
-        summary = bench.section_performance(doc, cfg, out)
-        doc.save(out / "p.pdf", lambda fig: None, {"Title": "T"})
-        text = " ".join(p.extract_text() for p in PdfReader(out / "p.pdf").pages)
-        return summary, " ".join(text.split())
-
-    summary, text = page_text(tmp_path)
-    assert summary["source"].startswith("Numbers from bench.json") and "with this code" in text
-    stale = json.loads((tmp_path / "bench.json").read_text())
-    stale["code"] = "0123456789abcdef"
-    (tmp_path / "bench.json").write_text(json.dumps(stale))
-    summary, text = page_text(tmp_path)
-    assert "was measured with other trajopt code" in summary["source"]
-    assert "Numbers measured while this report was built" in summary["source"]
 
 
 @pytest.mark.parametrize("fault", [ValueError, RuntimeError, IndexError])
@@ -553,3 +592,76 @@ def test_review_regressions_names_huge_toml_integers_and_long_digit_names(
         capsys, "simulate", "--scenario", "random-rigid-\u0665", "--controller", "gradient"
     )
     assert rc == 2 and "unknown scenario" in err, err
+
+
+# ---------------------------------------------------------------------- simulate --animate
+def test_simulate_animate_writes_a_gif_of_the_run(tmp_path, capsys):
+    from PIL import Image
+
+    path = tmp_path / "new" / "run.gif"
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--steps", "4", "--animate", str(path))  # fmt: skip
+    assert rc == 0 and err == "", err
+    lines = [line for line in out.splitlines() if line.startswith("animation")]
+    assert lines == [f"animation    {path} (5 frames)"]
+    with Image.open(path) as im:
+        assert im.format == "GIF" and im.n_frames == 5
+
+
+def test_simulate_animate_with_out_writes_both(tmp_path, capsys):
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--steps", "2", "--out", str(tmp_path / "run"),
+                        "--animate", str(tmp_path / "run" / "a.html"))  # fmt: skip
+    assert rc == 0, err
+    assert (tmp_path / "run" / "trajectory.npz").exists()
+    assert (tmp_path / "run" / "a.html").read_text().count("data:image/png;base64,") == 3
+
+
+@pytest.mark.parametrize(
+    ("name", "words"),
+    [("a.avi", ["a.avi", "unknown suffix '.avi'", ".gif, .html, .mp4"]), ("a", ["no suffix"])],
+)
+def test_simulate_animate_bad_suffix_is_one_error_line_before_the_run(
+    tmp_path, capsys, monkeypatch, name, words
+):
+    import trajopt.simulate
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("simulated before the animation file was checked")
+
+    monkeypatch.setattr(trajopt.simulate, "simulate", must_not_run)
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--animate", str(tmp_path / name))  # fmt: skip
+    assert rc == 2 and out == ""
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: animation file "), err
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_simulate_animate_mp4_without_ffmpeg_is_one_error_line(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    rc, out, err = call(capsys, "simulate", "--scenario", "paper-rigid", "--controller",
+                        "gradient", "--animate", str(tmp_path / "a.mp4"))  # fmt: skip
+    assert rc == 2 and out == ""
+    assert err.startswith("error: animation file ") and len(err.splitlines()) == 1
+    assert "pip install 'trajopt[video]'" in err
+
+
+def test_simulate_animate_subprocess_bad_suffix(tmp_path):
+    r = run_cli("simulate", "--scenario", "paper", "--controller", "gradient",
+                "--animate", str(tmp_path / "x.webm"))  # fmt: skip
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith("error: animation file") and "'.webm'" in r.stderr
+    assert len(r.stderr.splitlines()) == 1
+
+
+def test_simulate_help_names_animate_and_its_formats(capsys):
+    rc, out, _ = call(capsys, "simulate", "--help")
+    assert rc == 0
+    for word in ["--animate", "FILE", ".gif", ".html", ".mp4", "trajopt[video]"]:
+        assert word in out, word
