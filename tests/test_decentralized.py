@@ -54,7 +54,7 @@ def _controller_at(sc, k: int, **kw) -> tuple[DecentralizedMPC, State]:
 
 def _central(sc, c: DecentralizedMPC, state: State) -> ClarabelBackend:
     """ConvexMPC's Clarabel backend holding the centralized program of ``c``'s current step:
-    same nominal, pairs, separation radius and per-agent trust radii."""
+    same nominal, pairs, separation radii and per-agent trust radii."""
     ls = c.last_step
     H = c.horizon
     spec = ProgramSpec(
@@ -64,9 +64,17 @@ def _central(sc, c: DecentralizedMPC, state: State) -> ClarabelBackend:
     )  # fmt: skip
     vbar = c.groups[0].nominal()["vbar"]
     be = ClarabelBackend(spec)
-    d = step_data(spec, sc.desired_bearings, state.positions, ls["P"], ls["R"], vbar, 1.0, c.d_safe)
+    radii = _pair_radii(c, state.positions, ls["pairs"])
+    d = step_data(spec, sc.desired_bearings, state.positions, ls["P"], ls["R"], vbar, 1.0, radii)
     be.fill(dataclasses.replace(d, rho=ls["rho"][:, None]))
     return be
+
+
+def _pair_radii(c: DecentralizedMPC, positions: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """``r_ij = min(r(x), |p_i - p_j|)`` of (H)'s rule, from :class:`HorizonProblem`'s ``r(x)``."""
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    d = np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=-1)
+    return np.minimum(c.horizon_problem.radius(positions), d)
 
 
 def _plan(it: dict) -> Plan:
@@ -235,11 +243,14 @@ def test_an_agent_hears_only_its_neighbours(sweeps, make):
     (measured edges and guarded pairs, before and after the perturbation) leaves agent i's next
     input and plan bitwise unchanged; perturbing one of its neighbours changes them. (Each round
     reaches one hop further; the extra hop is a neighbour's trust radius, which it takes from
-    its own measured edges.)"""
+    its own measured edges.) The separation radius r(x) is one team-wide number, through the
+    team's RMS radius when the shape cap of (H)'s rule binds; here it does not (r = the transit
+    radius, fixed before the run), which the test checks first."""
     sc = make()
     kw = dict(horizon=2, sweeps=sweeps, coordination="jacobi")
     base, st = _controller_at(sc, 1, **kw)
     v0, w0, _ = base.step(st)
+    assert base.last_step["r"] == base.horizon_problem.r_transit > 0
     plan0 = base.plan
     coupling = np.concatenate([np.asarray(sc.edges), base.last_step["pairs"]])
     hops0 = _hops(sc.n, coupling)
@@ -258,6 +269,7 @@ def test_an_agent_hears_only_its_neighbours(sweeps, make):
 
             rot[z] = rot[z] @ exp_so3(0.1 * rng.normal(size=3))
             v, w, _ = c.step(State(st.k, pos, rot))
+            assert c.last_step["r"] == base.last_step["r"]
             both = np.concatenate([coupling, c.last_step["pairs"]])
             if expect_same and _hops(sc.n, both)[i, z] <= sweeps + 1:
                 continue  # the perturbation brought z near: not a test of locality
@@ -334,8 +346,19 @@ def test_a_failed_agent_applies_its_shifted_plan_and_is_recorded(failing, coordi
 
 
 # --------------------------------------------------------------------------- closed loop
-def _min_pair(tr) -> float:
-    return float(min(pdist(p).min() for p in tr.positions))
+def _separation_ratio(tr, c: DecentralizedMPC) -> float:
+    """Smallest ``|p_i - p_j|(t + 1) / r_ij(x_t)`` over steps and every pair of the team (measured
+    or not), ``r_ij(x_t) = min(r(x_t), |p_i - p_j|(t))`` the radius of the plan made at ``x_t``
+    (:class:`~trajopt.controllers.horizon.HorizonProblem`'s rule)."""
+    hp = c.horizon_problem
+    worst = np.inf
+    for t in range(len(tr.positions) - 1):
+        r = np.minimum(hp.radius(tr.positions[t]), pdist(tr.positions[t]))
+        d = pdist(tr.positions[t + 1])
+        pos = r > 0
+        if pos.any():
+            worst = min(worst, float((d[pos] / r[pos]).min()))
+    return worst
 
 
 @pytest.mark.parametrize(
@@ -350,7 +373,7 @@ def test_closed_loop_contract_small_teams(make):
     tr = simulate(sc, c, steps=300, stop_tol=1e-6)
     n_ref, n_dec = ref.steps_to(1e-6), tr.steps_to(1e-6)
     assert n_ref is not None and n_dec is not None and n_dec <= 2 * n_ref, (n_ref, n_dec)
-    assert _min_pair(tr) >= 0.95 * c.d_safe
+    assert _separation_ratio(tr, c) >= 0.95
     assert all(sum(i["agent_statuses"].values()) >= sc.n for i in tr.info)
 
 
@@ -369,7 +392,7 @@ def test_closed_loop_contract_sparse_teams(n):
     n_dec = tr.steps_to(1e-6)
     assert n_dec is not None, (n_ref, tr.final_error)
     assert n_ref is None or n_dec <= 2 * n_ref, (n_ref, n_dec)
-    assert _min_pair(tr) >= 0.95 * c.d_safe
+    assert _separation_ratio(tr, c) >= 0.95
 
 
 # --------------------------------------------------------------------------- API
@@ -440,11 +463,12 @@ def test_lazy_pairs_give_the_answers_of_the_programs_with_every_pair():
     for lazy in (True, False):
         c, st = _controller_at(sc, 1, horizon=3, sweeps=1, coordination="jacobi", lazy_pairs=lazy)
         v, w, info = c.step(st)
-        out[lazy] = (v, w, info, c.plan["p"], c.last_step["pairs"], c.d_safe)
+        pairs = c.last_step["pairs"]
+        out[lazy] = (v, w, info, c.plan["p"], pairs, _pair_radii(c, st.positions, pairs))
     (v1, w1, i1, p1, pairs, ds), (v2, w2, i2, _, _, _) = out[True], out[False]
     assert i1["guarded_pairs"] == i2["guarded_pairs"] > 20
     assert i1["pair_rows_in_programs"] < 0.5 * i2["pair_rows_in_programs"]
     assert max(np.abs(v1 - v2).max(), np.abs(w1 - w2).max()) < 2e-3
     # every candidate pair's distance at every planned stage is at least the radius
     gap = np.linalg.norm(p1[:, pairs[:, 0]] - p1[:, pairs[:, 1]], axis=-1)
-    assert gap.min() >= ds * (1 - 1e-6)
+    assert (gap >= ds * (1 - 1e-6)).all()

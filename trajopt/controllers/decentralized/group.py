@@ -162,15 +162,17 @@ class AgentGroup:
         halo_rho: Array,
         cand_partner: Array,
         cand_used: Array,
+        cand_radius: Array,
         boundary: Array | None = None,
     ) -> dict[str, Array]:
         """Build the owned agents' step programs from the messages of the agents ``halo``
         (global ids; their nominal ``halo_P (H+1, n_h, 3)``, ``halo_R`` and trust radii) and
         the pairs whose separation rows can bind: ``cand_partner (n_o, q)`` global ids,
-        ``cand_used (n_o, q)``. A candidate pair enters an agent's program when its row is
-        near binding at the nominal, when it was in the program at the last step, or when the
-        agent's solution violates it (then the agent solves again: :meth:`sweep`); with
-        ``spec.lazy_pairs`` false every candidate is in from the start.
+        ``cand_used (n_o, q)``, ``cand_radius (n_o, q)`` their radii ``r_ij`` of this step. A
+        candidate pair enters an agent's program when its row is near binding at the nominal,
+        when it was in the program at the last step, or when the agent's solution violates it
+        (then the agent solves again: :meth:`sweep`); with ``spec.lazy_pairs`` false every
+        candidate is in from the start.
         ``boundary``: rows of the owned agents other groups hear (all by default); returns
         their initial iterates (:meth:`iterates`), as :meth:`sweep` does after each sweep."""
         sp = self.spec
@@ -193,6 +195,7 @@ class AgentGroup:
         used = np.asarray(cand_used, dtype=bool)
         glob = np.where(used, np.asarray(cand_partner, dtype=np.int64), 0)
         part = np.where(used, loc[glob], 0)
+        radius = np.where(used, np.asarray(cand_radius, dtype=float), 0.0)
         if (part[used] < 0).any():  # pragma: no cover
             raise RuntimeError("a guarded partner's message is missing")
         own_P = np.swapaxes(self._P, 0, 1)  # (n_o, H+1, 3)
@@ -204,12 +207,12 @@ class AgentGroup:
             gap = np.einsum(
                 "bqka,bqka->bqk", dirs, own_P[:, None, 1:] - np.swapaxes(Pn, 0, 1)[part][:, :, 1:]
             )
-            near = (gap - lim.dsafe).min(axis=-1) < 2.0 * lim.eps * SQRT3 * lim.v_max
+            near = (gap - radius[..., None]).min(axis=-1) < 2.0 * lim.eps * SQRT3 * lim.v_max
             keys = self.owned[:, None] * sp.n + glob
             active = used & (near | np.isin(keys, self._kept_pairs))
         else:
             active = used.copy()
-        self._cand = {"glob": glob, "part": part, "dirs": dirs, "used": used}
+        self._cand = {"glob": glob, "part": part, "dirs": dirs, "used": used, "radius": radius}
         self._active = active
         Rb = np.swapaxes(self._R, 0, 1)
         vb = np.swapaxes(self._vbar, 0, 1)
@@ -245,6 +248,7 @@ class AgentGroup:
             self._slot_part = np.zeros((n_o, cap), dtype=np.int64)
             self._slot_dirs = np.zeros((n_o, cap, H, 3))
             self._slot_used = np.zeros((n_o, cap), dtype=bool)
+            self._slot_radius = np.zeros((n_o, cap))
             rows = np.arange(n_o)
         if not cap or not len(rows):
             return
@@ -253,27 +257,28 @@ class AgentGroup:
         self._slot_used[rows] = take(self._active[rows], order, axis=1)
         self._slot_part[rows] = take(c["part"][rows], order, axis=1)
         self._slot_dirs[rows] = take(c["dirs"][rows], order[..., None, None], axis=1)
+        self._slot_radius[rows] = take(c["radius"][rows], order, axis=1)
         set_slots(
             self._prog, self.spec.limits, self._Rb, self._vb, rows,
-            self._slot_dirs[rows], self._slot_used[rows],
+            self._slot_dirs[rows], self._slot_used[rows], self._slot_radius[rows],
         )  # fmt: skip
 
     def _hold(self, p_it: Array, X_it: Array) -> None:
         """The data of the programs that depend on the held iterates of the local agents."""
         set_sweep_data(
             self._prog, self.spec.limits, self._Rb, self._vb, self._bt, self._slot_dirs,
-            self._slot_used, self._slot_part, p_it, X_it,
+            self._slot_used, self._slot_part, self._slot_radius, p_it, X_it,
         )  # fmt: skip
 
     def _violated(self, rows: Array, x: Array, p_it: Array) -> Array:
         """``(len(rows), q)`` mask of the candidate rows not in the programs that the
         solutions ``x (b, H+1, 12)`` of the agents ``rows`` violate (partners held)."""
         c = self._cand
-        lim = self.spec.limits
         pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3): partner at stage k + 1
         gap = np.einsum("bqka,bqka->bqk", c["dirs"][rows], x[:, None, 1:, 9:] - pj)
-        tol = 1e-7 * max(1.0, lim.dsafe)
-        return c["used"][rows] & ~self._active[rows] & ((gap - lim.dsafe).min(axis=-1) < -tol)
+        r = c["radius"][rows]
+        tol = 1e-7 * np.maximum(1.0, r)
+        return c["used"][rows] & ~self._active[rows] & ((gap.min(axis=-1) - r) < -tol)
 
     def iterates(self, which: Array | None = None) -> dict[str, Array]:
         """The owned agents' current iterates ``p (H, k, 3)``, ``X (H, k, 3, 3)`` (all owned, or
@@ -364,7 +369,7 @@ class AgentGroup:
         need = int(self._active[rows].sum(axis=1).max(initial=0))
         lim = self.spec.limits
         if need > self._prog.capacity:
-            self._prog = with_capacity(self._prog, need, lim.price)
+            self._prog = with_capacity(self._prog, need, lim.penalty)
             self._compact(np.arange(len(self.owned)))
             pad = need - (self._u.shape[-1] - NU0)
             self._u = np.pad(self._u, [(0, 0), (0, 0), (0, pad)])

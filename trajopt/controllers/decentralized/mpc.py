@@ -32,15 +32,11 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from trajopt.controllers.convex.model import (
-    BEARING_MODELS,
-    SEPARATION_PENALTY,
-    cos_floor,
-    separation_price,
-)
+from trajopt.controllers.convex.model import BEARING_MODELS, SEPARATION_PENALTY, cos_floor
 from trajopt.controllers.decentralized.group import AgentGroup, TeamSpec
 from trajopt.controllers.decentralized.program import Limits
 from trajopt.controllers.decentralized.solvers import agent_solver_names
+from trajopt.controllers.horizon import DEFAULT_TRANSIT, HorizonProblem, SeparationRule
 from trajopt.errors import InputError
 from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State
@@ -130,9 +126,11 @@ class DecentralizedMPC:
         or its distance to the nearest agent if that is shorter, of the nominal, per
         coordinate.
     safety : float
-        Pairs are kept ``safety x`` the smallest initial distance between two agents apart
-        (ConvexMPC's separation rows with their exact penalty), for every pair that can come
-        that close within the horizon.
+        The transit fraction of the separation rule of (H)
+        (:class:`~trajopt.controllers.horizon.SeparationRule`, as ConvexMPC): a pair keeps
+        ``r_ij = min(safety d0, c (d*_min / s*) s(x), |p_i - p_j|)`` (ConvexMPC's separation
+        rows with their exact penalty), imposed on every pair that can come that close within
+        the horizon, measured or not.
     solver : str
         A registered agent solver (:func:`~.solvers.register_agent_solver`): ``"clarabel"``
         (one persistent Clarabel solver per agent), ``"clarabel-block"``, or ``"ipm"``
@@ -158,7 +156,7 @@ class DecentralizedMPC:
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
     ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
-    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
+    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind), ``separation_radius`` (the step's ``r(x)``),
     ``pair_rows_in_programs`` (agent-pair slots the programs held at the end, two per pair in
     both programs), ``pair_activations`` (slots added after a violation), ``wall_time``,
     ``cpu_time`` (this process's CPU time of the step, every thread: on a shared machine it
@@ -186,7 +184,7 @@ class DecentralizedMPC:
         damping: float | None = None,
         bearing_model: str = "coupled",
         trust_radius: float = 0.25,
-        safety: float = 0.3,
+        safety: float = DEFAULT_TRANSIT,
         solver: str = "clarabel",
         lazy_pairs: bool = True,
         partitions: int = 1,
@@ -213,9 +211,10 @@ class DecentralizedMPC:
         if not trust_radius > 0:
             raise InputError(f"trust_radius must be positive, got {trust_radius!r}")
         self.trust_radius = float(trust_radius)
-        if not 0 <= safety < 1:
+        if isinstance(safety, bool) or not isinstance(safety, int | float) or not 0 <= safety < 1:
             raise InputError(f"safety must be in [0, 1), got {safety!r}")
         self.safety = float(safety)
+        self.rule = SeparationRule(transit=self.safety)
         if solver not in agent_solver_names():
             raise InputError(f"solver must be one of {agent_solver_names()}, got {solver!r}")
         self.solver = solver
@@ -231,6 +230,8 @@ class DecentralizedMPC:
         self.groups: list[Any] = []
         #: The last step's plans of every agent: ``p (H, n, 3)``, ``X (H, n, 3, 3)``.
         self.plan: dict[str, Array] | None = None
+        #: The horizon problem (H) whose separation rule the agents share (built by :meth:`reset`).
+        self.horizon_problem: HorizonProblem | None = None
 
     # ------------------------------------------------------------------ build
     def reset(self, scenario: Scenario) -> None:
@@ -239,9 +240,7 @@ class DecentralizedMPC:
         n = s.n
         if self.partitions > n:
             raise InputError(f"partitions must be at most the {n} agents, got {self.partitions}")
-        tree = cKDTree(s.positions)
-        d0, _ = tree.query(s.positions, k=2)
-        self.d_safe = self.safety * float(d0[:, 1].min())
+        self.horizon_problem = HorizonProblem(s, self.horizon, rule=self.rule)
         lim = Limits(
             eps=float(s.step),
             W1=np.asarray(s.W1, dtype=float),
@@ -249,8 +248,7 @@ class DecentralizedMPC:
             v_max=float(s.v_max),
             omega_max=float(s.omega_max),
             cos_floor=cos_floor(s.step, s.omega_max),
-            dsafe=self.d_safe,
-            price=separation_price(SEPARATION_PENALTY, self.d_safe),
+            penalty=SEPARATION_PENALTY,
         )
         self.spec = TeamSpec(
             n=n,
@@ -297,22 +295,22 @@ class DecentralizedMPC:
         return call_all(self.groups, method, args, kwargs)
 
     # ------------------------------------------------------------------ routing
-    def _guarded_pairs(self, P: Array, rho: Array, positions: Array) -> Array:
+    def _guarded_pairs(self, P: Array, rho: Array, positions: Array, r: float) -> Array:
         """Pairs ``(q, 2)``, ``i < j``, whose separation rows can bind this step: those closer
-        than ``dsafe + sqrt3 (rho_i + rho_j) + 2 eps sqrt3 v_max`` at some nominal stage
-        ``0..H-1`` (farther rows are implied by the trust boxes; section 14). Candidates come
-        from the current positions within the reach of H bounded steps."""
+        than ``r + sqrt3 (rho_i + rho_j) + 2 eps sqrt3 v_max`` at some nominal stage ``0..H-1``
+        (``r >= r_ij`` the step's radius; farther rows are implied by the trust boxes; section
+        14). Candidates come from the current positions within the reach of H bounded steps."""
         lim = self.spec.limits
         H = self.horizon
         step_reach = 2.0 * lim.eps * SQRT3 * lim.v_max
-        reach = H * step_reach + 2.0 * SQRT3 * float(rho.max()) + lim.dsafe
+        reach = H * step_reach + 2.0 * SQRT3 * float(rho.max()) + r
         cand = cKDTree(positions).query_pairs(reach, output_type="ndarray")
         if not len(cand):
             return np.zeros((0, 2), dtype=np.int64)
         cand = np.sort(cand, axis=1)
         i, j = cand[:, 0], cand[:, 1]
         d = np.linalg.norm(P[:H, i] - P[:H, j], axis=-1).min(axis=0)
-        keep = d < lim.dsafe + SQRT3 * (rho[i] + rho[j]) + step_reach
+        keep = d < r + SQRT3 * (rho[i] + rho[j]) + step_reach
         return cand[keep]
 
     def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
@@ -350,8 +348,15 @@ class DecentralizedMPC:
         rho = np.empty(n)
         for ids, r in zip(parts, res, strict=True):
             P[:, ids], R[:, ids], rho[ids] = r["P"], r["R"], r["rho"]
-        pairs = self._guarded_pairs(P, rho, pos)
+        hp = self.horizon_problem
+        assert hp is not None
+        # the rule of (H): r(x) (the team's RMS radius enters: one scalar per step), then
+        # r_ij = min(r, |p_i - p_j|) per pair, the same at both ends
+        r = hp.radius(pos)
+        pairs = self._guarded_pairs(P, rho, pos, r)
         partner, used = slots_of(n, pairs)
+        gap = np.linalg.norm(pos[:, None] - pos[partner], axis=-1)
+        radius = np.where(used, np.minimum(r, gap), 0.0)
         halos, bounds, args = [], [], []
         heard = np.zeros(n, bool)
         for ids, eh in zip(parts, self._edge_halo, strict=True):
@@ -364,10 +369,10 @@ class DecentralizedMPC:
         for ids, h in zip(parts, halos, strict=True):
             b = np.flatnonzero(heard[ids])
             bounds.append(ids[b])
-            args.append((h, P[:, h], R[:, h], rho[h], partner[ids], used[ids], b))
+            args.append((h, P[:, h], R[:, h], rho[h], partner[ids], used[ids], radius[ids], b))
         #: The step's routing and messages (for diagnostics): nominal ``P, R``, trust radii
-        #: ``rho``, guarded ``pairs``, each group's ``halos``.
-        self.last_step = {"P": P, "R": R, "rho": rho, "pairs": pairs, "halos": halos}
+        #: ``rho``, guarded ``pairs``, each group's ``halos``, the separation radius ``r``.
+        self.last_step = {"P": P, "R": R, "rho": rho, "pairs": pairs, "halos": halos, "r": r}
         self._halos, self._bounds = halos, bounds
         self._p_it = np.zeros((H, n, 3))
         self._X_it = np.zeros((H, n, 3, 3))
@@ -448,6 +453,7 @@ class DecentralizedMPC:
             "agent_wall_median": float(np.median(walls)) if walls else None,
             "agent_wall_total": float(np.sum(walls)),
             "guarded_pairs": int(len(self.last_step["pairs"])),
+            "separation_radius": float(self.last_step["r"]),
             "pair_rows_in_programs": in_programs,
             "pair_activations": activations,
         }

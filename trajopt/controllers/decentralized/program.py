@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from trajopt.controllers.convex.clarabel_backend import lift_rows
-from trajopt.controllers.convex.model import bearing_model_data, vee_of_rt
+from trajopt.controllers.convex.model import bearing_model_data, separation_price, vee_of_rt
 from trajopt.lie import vee
 
 Array = np.ndarray
@@ -313,7 +313,9 @@ def bearing_terms(
 @dataclass(frozen=True)
 class Limits:
     """The constants of every agent's program: step ``eps``, weights, input bounds, the rotation
-    trust row's right-hand side ``cos_floor``, the separation radius and its slack price."""
+    trust row's right-hand side ``cos_floor`` and the exact penalty's price per unit of
+    violation relative to a pair's radius (:func:`~trajopt.controllers.convex.model.
+    separation_price`). The pairs' radii change per step (:func:`set_slots`)."""
 
     eps: float
     W1: Array
@@ -321,8 +323,7 @@ class Limits:
     v_max: float
     omega_max: float
     cos_floor: float
-    dsafe: float
-    price: float
+    penalty: float
 
 
 def stage_programs(
@@ -373,7 +374,7 @@ def stage_programs(
     R[..., 0:3, 0:3] = lim.W1
     R[..., 3:6, 3:6] = lim.W2
     r = np.zeros((nb, H, nu))
-    r[..., NU0:] = lim.price
+    r[..., NU0:] = lim.penalty
     # ---- rows
     inf = np.inf
     C = np.zeros((nb, H + 1, nc, NX))
@@ -425,7 +426,7 @@ def _empty_slots(D: Array, lo: Array, slots: Array, H: int) -> None:
 
 def with_capacity(prog: StagePrograms, capacity: int, price: float) -> StagePrograms:
     """``prog`` with at least ``capacity`` separation slots (the new ones unused, their slacks
-    priced at ``price``)."""
+    priced at ``price`` until :func:`set_slots` prices them)."""
     old = prog.capacity
     if capacity <= old:
         return prog
@@ -458,10 +459,12 @@ def set_slots(
     rows: NDArray[np.int_],
     slot_dirs: Array,
     slot_used: NDArray[np.bool_],
+    slot_radius: Array,
 ) -> None:
     """Write the separation slots of the agents ``rows`` (in place): ``slot_dirs (b, q, H, 3)``
     the direction of each slot's row at stage ``k + 1`` (the pair's nominal direction at stage
-    k), ``slot_used (b, q)`` (used slots first; ``q`` the program's capacity). The rows' lower
+    k), ``slot_used (b, q)`` (used slots first; ``q`` the program's capacity), ``slot_radius
+    (b, q)`` the pair's radius ``r_ij`` of this step, which prices its slack. The rows' lower
     bounds depend on the partners' iterates (:func:`set_sweep_data`)."""
     rows = np.asarray(rows, dtype=np.int64)
     nq = prog.capacity
@@ -479,6 +482,8 @@ def set_slots(
     Ds = prog.D[rows]
     Ds[:, :, rs, 0:3] = lim.eps * gR
     prog.D[rows] = Ds
+    price = np.where(slot_used, separation_price(lim.penalty, slot_radius), lim.penalty)
+    prog.r[rows, :, NU0:] = price[:, None, :]
     prog.slots[rows] = slot_used.sum(axis=1)
 
 
@@ -491,12 +496,13 @@ def set_sweep_data(
     slot_dirs: Array,
     slot_used: NDArray[np.bool_],
     slot_partner: NDArray[np.int_],
+    slot_radius: Array,
     p_it: Array,
     X_it: Array,
 ) -> None:
     """Write the data that depend on the neighbours' iterates into ``prog`` (in place): the
     linear cost and constant of the bearing terms and the separation rows' lower bounds
-    ``dsafe + g'p_j(k+1) + eps g'Rbar_k vbar_k``.
+    ``r_ij + g'p_j(k+1) + eps g'Rbar_k vbar_k`` (``slot_radius (B, q)``: ``r_ij``).
 
     ``p_it (H, n_local, 3)``, ``X_it (H, n_local, 3, 3)``: the local agents' iterates (stages
     1..H); ``slot_partner (B, q)`` local indices (any value where unused).
@@ -511,7 +517,7 @@ def set_sweep_data(
     g = np.swapaxes(slot_dirs, 1, 2)  # (B, H, q, 3)
     pj = np.swapaxes(p_it[:, slot_partner], 0, 1)  # (B, H, q, 3): partner at stage k + 1
     gRv = np.einsum("bkqa,bkac,bkc->bkq", g, Rn[:, :-1], vbar)
-    low = lim.dsafe + np.einsum("bkqa,bkqa->bkq", g, pj) + lim.eps * gRv
+    low = slot_radius[:, None, :] + np.einsum("bkqa,bkqa->bkq", g, pj) + lim.eps * gRv
     rs = NC0 + 2 * np.arange(nq)
     prog.lo[:, :H, rs] = np.where(slot_used[:, None, :], low, 0.0)
 
