@@ -156,11 +156,11 @@ class DecentralizedMPC:
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
     ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
-    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind), ``separation_radius`` (the step's ``r(x)``),
-    ``pair_rows_in_programs`` (agent-pair slots the programs held at the end, two per pair in
-    both programs), ``pair_activations`` (slots added after a violation), ``wall_time``,
-    ``cpu_time`` (this process's CPU time of the step, every thread: on a shared machine it
-    measures the work where the wall time measures the load).
+    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
+    ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs`` (agent-pair slots the
+    programs held at the end, two per pair in both programs), ``pair_activations`` (slots added
+    after a violation), ``wall_time``, ``cpu_time`` (this process's CPU time of the step, every
+    thread: on a shared machine it measures the work where the wall time measures the load).
 
     Examples
     --------
