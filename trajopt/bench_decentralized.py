@@ -14,7 +14,10 @@
   the prediction;
 * ``scaling_exponent``: the least-squares exponent of team-step time against N, and
   ``scaling_cpu_exponent`` the same for the process's CPU time (on a shared machine the wall
-  time also measures the other processes' load).
+  time also measures the other processes' load);
+* ``convergence``: closed-loop steps to bearing error 1e-6 of the centralized fast ConvexMPC and
+  of :class:`DecentralizedMPC` at the same horizon, per team size (``None``: not reached within
+  the row's step budget), with the median step times of both runs.
 
 Timings depend on the machine's load (:func:`trajopt.bench.machine_info` is stored with them).
 """
@@ -39,11 +42,24 @@ TARGETS = {
     "scaling_exponent": 1.15,
 }
 #: Levels: the team sizes of the scaling rows, closed-loop steps per row, per-row budget (s).
+#: ``convergence``: (agents, horizon, step budget) of the closed-loop rows (7: ``paper_rigid(0)``,
+#: more: ``sparse_rigid(n, 0)``).
 LEVELS = {
-    "full": {"agents": (7, 30, 100, 300, 1000), "steps": 3, "states": 12, "budget_s": 900.0},
-    "quick": {"agents": (7, 30, 100, 300), "steps": 2, "states": 6, "budget_s": 300.0},
-    "report": {"agents": (7, 15, 30), "steps": 1, "states": 3, "budget_s": 30.0},
-}
+    "full": {
+        "agents": (7, 30, 100, 300, 1000), "steps": 3, "states": 12, "budget_s": 900.0,
+        "convergence": ((7, 3, 300), (30, 3, 400), (100, 3, 400)),
+    },
+    "quick": {
+        "agents": (7, 30, 100, 300), "steps": 2, "states": 6, "budget_s": 300.0,
+        "convergence": ((7, 3, 300), (30, 3, 400)),
+    },
+    "report": {
+        "agents": (7, 15, 30), "steps": 1, "states": 3, "budget_s": 30.0,
+        "convergence": ((7, 2, 300),),
+    },
+}  # fmt: skip
+#: Bearing error of the ``convergence`` rows.
+CONVERGED = 1e-6
 
 
 def _median(xs: list[float]) -> float | None:
@@ -131,6 +147,33 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
     }
 
 
+def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options: Any) -> dict:
+    """Steps to bearing error :data:`CONVERGED` of the centralized fast ConvexMPC and of
+    :class:`DecentralizedMPC` (``options``) at the same horizon, on ``paper_rigid(0)`` (``n =
+    7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached)."""
+    from trajopt import scenario as S
+    from trajopt.controllers.convex import ConvexMPC
+    from trajopt.controllers.decentralized import DecentralizedMPC
+    from trajopt.simulate import simulate
+
+    sc = S.paper_rigid(0) if n == 7 else sparse_rigid(n, seed)[0]
+    out: dict[str, Any] = {"agents": n, "horizon": horizon, "budget": budget, "scenario": sc.name}
+    for key, ctrl in (
+        ("central", ConvexMPC(horizon=horizon)),
+        ("decentralized", DecentralizedMPC(horizon=horizon, **options)),
+    ):
+        t0 = time.perf_counter()
+        tr = simulate(sc, ctrl, steps=budget, stop_tol=CONVERGED)
+        out[f"{key}_steps"] = tr.steps_to(CONVERGED)
+        out[f"{key}_final_error"] = float(tr.bearing_error[-1])
+        out[f"{key}_step_median_s"] = _median([float(i["wall_time"]) for i in tr.info])
+        out[f"{key}_statuses"] = sorted({str(s) for s in tr.status})
+        out[f"{key}_wall_s"] = time.perf_counter() - t0
+    c, d = out["central_steps"], out["decentralized_steps"]
+    out["steps_ratio"] = (d / c) if c and d else None
+    return out
+
+
 def fit_agents_exponent(rows: list[dict], key: str = "median_s") -> dict[str, float] | None:
     """Least squares ``log t = a + b log N`` over the measured rows (``t = row[key]``, the
     wall time by default; ``"cpu_median_s"``: the CPU time); ``b`` is the exponent."""
@@ -192,15 +235,22 @@ def bench_decentralized(
     out["scaling_cpu_exponent"] = None if cpu is None else cpu["exponent"]
     big = next((r for r in rows if r["agents"] == 1000), None)
     out["n1000_h10_s"] = None if big is None else big.get("median_s")
+    conv = []
+    for n, h, budget in cfg["convergence"]:
+        say(f"decentralized: steps to {CONVERGED:g}, N={n}, H={h} ...")
+        conv.append(convergence_case(n, h, budget, **options))
+    out["convergence"] = conv
     out["machine_after"] = machine_info()
     return out
 
 
 __all__ = [
+    "CONVERGED",
     "LEVELS",
     "TARGETS",
     "bench_agent",
     "bench_decentralized",
+    "convergence_case",
     "fit_agents_exponent",
     "scaling_case",
 ]
