@@ -26,6 +26,10 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   case's KKT pattern (``scaling_work_fit``). Cases are run by increasing N H; a case whose time,
   predicted from the fit so far, exceeds the budget is recorded as skipped with its prediction,
   never silently dropped.
+* ``decentralized``: :func:`trajopt.bench_decentralized.bench_decentralized` at the level's
+  ``BenchConfig.decentralized`` (one agent's solve of :class:`~trajopt.controllers.
+  DecentralizedMPC` beside the fast step, team steps for N up to 300 (quick) or 1000 (full),
+  their exponent, and closed-loop steps to 1e-6 of both MPCs).
 
 Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
 before and after) is stored with every result. The performance section of ``comparison.pdf``
@@ -35,6 +39,7 @@ before and after) is stored with every result. The performance section of ``comp
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import platform
@@ -521,6 +526,8 @@ class BenchConfig:
     scaling_steps: int
     case_budget_s: float
     total_budget_s: float
+    #: Level of :func:`trajopt.bench_decentralized.bench_decentralized` (None: not run).
+    decentralized: str | None = None
 
     @classmethod
     def make(cls, level: str) -> BenchConfig:
@@ -536,6 +543,7 @@ class BenchConfig:
                 "scaling_steps": 4,
                 "case_budget_s": 600.0,
                 "total_budget_s": 3600.0,
+                "decentralized": "full",
             },
             "quick": {
                 "mpc_states": 6,
@@ -548,6 +556,7 @@ class BenchConfig:
                 "scaling_steps": 2,
                 "case_budget_s": 40.0,
                 "total_budget_s": 150.0,
+                "decentralized": "quick",
             },
             "report": {
                 "mpc_states": 3,
@@ -560,6 +569,7 @@ class BenchConfig:
                 "scaling_steps": 1,
                 "case_budget_s": 5.0,
                 "total_budget_s": 30.0,
+                "decentralized": "report",
             },
         }
         if level in sizes:
@@ -576,9 +586,25 @@ def run(
     """Run the benchmark at ``level`` (see :class:`BenchConfig`) and return the JSON-able result.
 
     ``mpc=False`` skips the MPC-step comparison (``mpc_step`` is then None), ``ipopt=False`` its
-    IPOPT part.
+    IPOPT part. One process measures a configuration once: a second call with the same
+    configuration and code returns a copy of the first result (the report's sections that show
+    the benchmark share one run).
     """
     cfg = BenchConfig.make(level)
+    key = (cfg, bool(mpc), bool(ipopt), _code())
+    if key not in _RUNS:
+        _RUNS[key] = _run(cfg, progress, mpc, ipopt)
+    return copy.deepcopy(_RUNS[key])
+
+
+#: Results of :func:`run` in this process, by configuration and code.
+_RUNS: dict[tuple, dict[str, Any]] = {}
+
+
+def _run(
+    cfg: BenchConfig, progress: Callable[[str], None] | None, mpc: bool, ipopt: bool
+) -> dict[str, Any]:
+    level = cfg.level
     say = progress or (lambda s: None)
     started = time.perf_counter()
     out: dict[str, Any] = {
@@ -616,6 +642,13 @@ def run(
     out["n1000_h10_s"] = None if n1000 is None else n1000.get("median_s")
     if n1000 is not None and n1000.get("skipped"):
         out["n1000_h10_predicted_s"] = n1000["predicted_s"]
+    out["decentralized"] = None
+    if cfg.decentralized is not None:
+        from trajopt.bench_decentralized import bench_decentralized
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out["decentralized"] = bench_decentralized(cfg.decentralized, progress=progress)
     out["machine_after"] = machine_info()
     out["seconds"] = time.perf_counter() - started
     return out
@@ -655,6 +688,52 @@ def _kkt_lines(k: dict[str, Any] | None, fast_s: float | None) -> list[str]:
         f"at one core's dgemm peak ({k['peak_multiply_adds_per_s']:.3g}/s, optimistic): "
         f"{format_seconds(k['step_factor_at_peak_s'])}",
     ]
+
+
+def _decentralized_lines(d: dict[str, Any] | None) -> list[str]:
+    """The ``decentralized`` block (:mod:`trajopt.bench_decentralized`) for the table."""
+    if not d:
+        return []
+    from trajopt.bench_decentralized import TARGETS as DT
+
+    a = d["agent"]
+    lines = [
+        "",
+        f"DecentralizedMPC ({d['level']}), {a['agents']} agents, H = {a['horizon']}, "
+        f"{a['states']} states (median wall time)",
+        f"  one agent's solve               {format_seconds(d['agent_median_s']):>10}   "
+        f"target <= {format_seconds(DT['agent_median_s'])}",
+        f"  centralized fast step, same run {format_seconds(d['central_fast_median_s']):>10}   "
+        f"ratio {format_seconds(d['agent_speedup_vs_central'], '')}x "
+        f"(target >= {DT['agent_speedup_vs_central']:g}x)",
+        f"  whole team step                 {format_seconds(a['team_step_median_s']):>10}",
+        "  team step on sparse random rigid graphs:",
+        f"  {'N':>5} {'H':>3} {'median/step':>12} {'CPU/step':>10} {'peak MB':>8}  note",
+    ]
+    for r in d["scaling"]:
+        if r.get("skipped"):
+            note = f"skipped, predicted {format_seconds(r.get('predicted_s'))}"
+        else:
+            note = ", ".join(sorted(set(r["statuses"])))
+        lines.append(
+            f"  {r['agents']:>5} {r['horizon']:>3} {format_seconds(r['median_s']):>12} "
+            f"{format_seconds(r.get('cpu_median_s')):>10} "
+            f"{format_seconds(r.get('peak_memory_mb'), ''):>8}  {note}"
+        )
+    exp, cpu = d.get("scaling_exponent"), d.get("scaling_cpu_exponent")
+    lines.append(
+        "  fitted exponent of team-step time vs N: "
+        + ("-" if exp is None else f"{exp:.2f}")
+        + ("" if cpu is None else f" (CPU time {cpu:.2f})")
+        + f" (target <= {DT['scaling_exponent']})"
+    )
+    big = d.get("n1000_h10_s")
+    lines.append(
+        "  1000 agents, H = 10: "
+        + ("not run" if big is None else format_seconds(big))
+        + f" per team step (target <= {format_seconds(DT['n1000_h10_s'])})"
+    )
+    return lines
 
 
 def format_table(res: dict[str, Any]) -> str:
@@ -731,6 +810,7 @@ def format_table(res: dict[str, Any]) -> str:
         )
         + f" per step (target <= {format_seconds(TARGETS['n1000_h10_s'])})"
     )
+    lines += _decentralized_lines(res.get("decentralized"))
     lines.append(f"\n(total {res['seconds']:.0f} s)")
     return "\n".join(lines)
 
