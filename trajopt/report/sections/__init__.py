@@ -7,7 +7,7 @@ is one entry: ``study_section(title, "<function of trajopt.studies>")``.
 """
 
 from trajopt.report.content import Section
-from trajopt.report.sections import errata, formation, lemma1, lift, performance, rigidity
+from trajopt.report.sections import errata, formation, lemma1, lift, performance, rigidity, scale
 from trajopt.report.sections.study import study_section
 
 __all__ = ["COMPARISON_SECTIONS", "PAPER_SECTIONS"]
@@ -25,4 +25,5 @@ COMPARISON_SECTIONS: list[Section] = [
     study_section("MPC horizon study", "horizon_study", "horizon"),
     study_section("Monte Carlo: convex MPC against IPOPT", "monte_carlo", "monte-carlo"),
     Section("Performance", performance.section, "performance"),
+    Section("Scale", scale.section, "scale"),
 ]

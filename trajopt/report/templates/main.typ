@@ -13,6 +13,7 @@
 #import "sections/errata.typ": errata
 #import "sections/study.typ": study
 #import "sections/performance.typ": performance
+#import "sections/scale.typ": scale
 
 #let templates = (
   blocks: blocks,
@@ -23,6 +24,7 @@
   errata: errata,
   study: study,
   performance: performance,
+  scale: scale,
 )
 
 #let doc = json(sys.inputs.data)

@@ -1,0 +1,246 @@
+"""Section "Scale" of ``comparison.pdf``: the centralized and the decentralized convex MPC
+against the team size N, from the benchmark's JSON.
+
+Two measurements of :func:`trajopt.bench.run` (the same result the "Performance" section shows:
+``out_dir/bench.json`` when measured with this code, else the reduced run of this process):
+
+* time per MPC step against N at H = 10 on log-log axes, ConvexMPC's fast step (the ``scaling``
+  rows at H = 10) beside a whole team step of :class:`~trajopt.controllers.DecentralizedMPC`
+  (``decentralized.scaling``), each with its least-squares power law fitted here over the
+  plotted points;
+* closed-loop steps to bearing error 1e-6 of both controllers at the same horizon against N
+  (``decentralized.convergence``; a controller that does not reach it within the row's budget is
+  drawn at the budget, hollow).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.bench import format_seconds
+from trajopt.report.config import ReportConfig
+from trajopt.report.content import SectionContent
+from trajopt.report.sections.performance import load_or_run
+from trajopt.studies.result import FigureSpec
+from trajopt.tables import Table
+
+__all__ = ["power_fit", "section"]
+
+#: The horizon of the step-time comparison.
+HORIZON = 10
+
+
+def power_fit(points: list[tuple[float, float]]) -> dict[str, float] | None:
+    """Least squares ``log t = a + b log N`` over ``(N, t)`` points with ``t > 0``; ``None``
+    for fewer than two distinct N.
+
+    Examples
+    --------
+    >>> fit = power_fit([(10, 2.0), (100, 20.0), (1000, 200.0)])
+    >>> round(fit["exponent"], 6), round(fit["coefficient"], 6), fit["points"]
+    (1.0, 0.2, 3)
+    """
+    pts = [(float(n), float(t)) for n, t in points if t is not None and t > 0]
+    if len({n for n, _ in pts}) < 2:
+        return None
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    b, a = np.polyfit(x, y, 1)
+    return {"exponent": float(b), "coefficient": float(np.exp(a)), "points": len(pts)}
+
+
+def _step_points(res: dict[str, Any]) -> tuple[list, list]:
+    cen = [
+        (r["agents"], r["median_s"])
+        for r in res.get("scaling") or []
+        if r.get("horizon") == HORIZON and r.get("median_s") and not r.get("skipped")
+    ]
+    d = res.get("decentralized") or {}
+    dec = [
+        (r["agents"], r["median_s"])
+        for r in d.get("scaling") or []
+        if r.get("horizon") == HORIZON and r.get("median_s") and not r.get("skipped")
+    ]
+    return cen, dec
+
+
+def _fit_text(fit: dict[str, float] | None) -> str:
+    return "-" if fit is None else f"N^{fit['exponent']:.2f} ({fit['points']} sizes)"
+
+
+def _draw_steps(cen: list, dec: list, fits: dict[str, dict | None]):
+    def draw(fig) -> None:
+        ax = fig.add_subplot(1, 1, 1)
+        for pts, fit, mark, label in (
+            (cen, fits["central"], "o", "ConvexMPC (fast), one step"),
+            (dec, fits["decentralized"], "s", "DecentralizedMPC, one team step"),
+        ):
+            if not pts:
+                continue
+            n = np.array([p[0] for p in pts], dtype=float)
+            (line,) = ax.loglog(n, [p[1] for p in pts], mark, label=label)
+            if fit is not None:
+                x = np.array([n.min(), n.max()])
+                ax.loglog(
+                    x,
+                    fit["coefficient"] * x ** fit["exponent"],
+                    "--",
+                    color=line.get_color(),
+                    lw=0.8,
+                    label=f"fit ~ N^{fit['exponent']:.2f}",
+                )
+        ax.axhline(1.0, color="r", lw=0.6, ls=":", label="1 s")
+        ax.set_xlabel("agents N")
+        ax.set_ylabel(f"median wall time per step (s), H = {HORIZON}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+
+    return draw
+
+
+def _draw_convergence(rows: list[dict]):
+    def draw(fig) -> None:
+        ax = fig.add_subplot(1, 1, 1)
+        for key, mark, label in (
+            ("central", "o", "ConvexMPC"),
+            ("decentralized", "s", "DecentralizedMPC"),
+        ):
+            hit = [(r["agents"], r[f"{key}_steps"]) for r in rows if r.get(f"{key}_steps")]
+            miss = [(r["agents"], r["budget"]) for r in rows if not r.get(f"{key}_steps")]
+            (line,) = ax.loglog([p[0] for p in hit], [p[1] for p in hit], mark, label=label)
+            if miss:
+                ax.loglog(
+                    [p[0] for p in miss],
+                    [p[1] for p in miss],
+                    mark,
+                    mfc="none",
+                    color=line.get_color(),
+                    label=f"{label}: not reached within the budget",
+                )
+        ax.set_xlabel("agents N")
+        ax.set_ylabel("closed-loop steps to bearing error 1e-6")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+
+    return draw
+
+
+def _convergence_table(rows: list[dict]) -> Table:
+    def steps(r: dict, key: str) -> Any:
+        s = r.get(f"{key}_steps")
+        return s if s is not None else f"> {r['budget']} ({r[f'{key}_final_error']:.1e})"
+
+    return Table(
+        "Closed-loop steps to bearing error 1e-6",
+        [
+            "scenario",
+            "agents N",
+            "horizon H",
+            "ConvexMPC steps",
+            "DecentralizedMPC steps",
+            "ratio",
+            "ConvexMPC s per step",
+            "DecentralizedMPC s per team step",
+        ],
+        [
+            [
+                r["scenario"],
+                r["agents"],
+                r["horizon"],
+                steps(r, "central"),
+                steps(r, "decentralized"),
+                r.get("steps_ratio"),
+                r.get("central_step_median_s"),
+                r.get("decentralized_step_median_s"),
+            ]
+            for r in rows
+        ],
+        caption=(
+            "Both controllers from the same initial state at the same horizon; a run that does "
+            "not reach 1e-6 within the budget shows '> budget (final bearing error)'. The "
+            "contract of DecentralizedMPC is at most twice the centralized steps."
+        ),
+        csv="scale_convergence.csv",
+        key="convergence",
+    )
+
+
+def _findings(d: dict[str, Any], fits: dict[str, dict | None], rows: list[dict]) -> list[str]:
+    out = []
+    fc, fd = fits["central"], fits["decentralized"]
+    if fc is not None and fd is not None:
+        out.append(
+            f"At H = {HORIZON} the centralized step time grew like N^{fc['exponent']:.2f} and "
+            f"the decentralized team step like N^{fd['exponent']:.2f} (fitted over the "
+            "measured sizes)."
+        )
+    if d.get("agent_median_s") and d.get("central_fast_median_s"):
+        out.append(
+            f"One agent's solve took {format_seconds(d['agent_median_s'])} (median) against "
+            f"{format_seconds(d['central_fast_median_s'])} for the centralized step at 7 agents."
+        )
+    ratios = [r["steps_ratio"] for r in rows if r.get("steps_ratio")]
+    if ratios:
+        out.append(
+            "To bearing error 1e-6 the decentralized controller took "
+            f"{min(ratios):.2f}-{max(ratios):.2f}× the centralized steps where both reached it."
+        )
+    return out
+
+
+def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
+    """The scale section: step time and steps to 1e-6 against N, centralized and decentralized."""
+    res, source = load_or_run(cfg, out_dir)
+    d = res.get("decentralized") or {}
+    cen, dec = _step_points(res)
+    fits = {"central": power_fit(cen), "decentralized": power_fit(dec)}
+    rows = d.get("convergence") or []
+    c = SectionContent(template="scale", findings=_findings(d, fits, rows))
+    load = (res.get("machine_before") or {}).get("loadavg") or []
+    c.data = {
+        "source": source,
+        "load": ", ".join(f"{x:.2f}" for x in load) or "-",
+        "horizon": HORIZON,
+        "measured": bool(d),
+        "central_fit": _fit_text(fits["central"]),
+        "decentralized_fit": _fit_text(fits["decentralized"]),
+        "agent": format_seconds(d.get("agent_median_s")),
+        "central_step": format_seconds(d.get("central_fast_median_s")),
+        "sweeps": str((d.get("options") or {}).get("sweeps", "default")),
+    }
+    summary: dict[str, Any] = {"source": source, "level": res.get("level"), "fits": fits}
+    if cen or dec:
+        c.add_figure(
+            FigureSpec(
+                "scale_steps",
+                _draw_steps(cen, dec, fits),
+                f"Median wall time per step against N at H = {HORIZON} on log axes, each with "
+                "its least-squares power law; the centralized step solves the whole team's "
+                "program, the decentralized one every agent's programs over its coordination "
+                "rounds, in one process.",
+                size=(5.6, 3.3),
+            )
+        )
+    if rows:
+        c.add_table(_convergence_table(rows))
+        c.add_figure(
+            FigureSpec(
+                "scale_convergence",
+                _draw_convergence(rows),
+                "Closed-loop steps to bearing error 1e-6 against N (hollow: not reached within "
+                "the budget, drawn at the budget).",
+                size=(5.0, 3.0),
+            )
+        )
+    summary["central_steps"] = cen
+    summary["decentralized_steps"] = dec
+    summary["convergence"] = [
+        {k: r.get(k) for k in ("agents", "horizon", "central_steps", "decentralized_steps")}
+        for r in rows
+    ]
+    c.summary = summary
+    return c
