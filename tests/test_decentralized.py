@@ -472,3 +472,41 @@ def test_lazy_pairs_give_the_answers_of_the_programs_with_every_pair():
     # every candidate pair's distance at every planned stage is at least the radius
     gap = np.linalg.norm(p1[:, pairs[:, 0]] - p1[:, pairs[:, 1]], axis=-1)
     assert (gap >= ds * (1 - 1e-6)).all()
+
+
+# --------------------------------------------------------------------------- the batched IPM
+def test_ipm_agents_give_the_clarabel_agents_answers(step7):
+    """trajopt.solvers' batched interior-point method on the same 7 agent programs (one batch):
+    every agent optimal, feasible to 1e-7, objective within 1e-6 relative of Clarabel's (both at
+    1e-10 tolerances), first inputs within 1e-4."""
+    pytest.importorskip("numba")
+    from trajopt.controllers.decentralized.solvers import IpmAgents
+
+    sc, c, st, be = step7
+    g = c.groups[0]
+    prog = g.program()
+    every = np.arange(sc.n)
+    tight = {k: TIGHT[k] for k in ("tol_gap_abs", "tol_gap_rel", "tol_feas")}
+    a = ClarabelAgents().solve(prog, g.owned, every, TIGHT)
+    b = IpmAgents().solve(prog, g.owned, every, tight)
+    assert a.status == b.status == ["optimal"] * sc.n
+    viol = stage_violations(prog, b.x, b.u)
+    assert max(float(v.max()) for v in viol.values()) < 1e-7, viol
+    fa, fb = stage_objective(prog, a.x, a.u), stage_objective(prog, b.x, b.u)
+    assert np.all(np.abs(fa - fb) <= 1e-6 * (1 + np.abs(fa))), (fa, fb)
+    assert np.abs(a.u[:, 0, :6] - b.u[:, 0, :6]).max() < 1e-4
+
+
+def test_ipm_agents_closed_loop_is_the_clarabel_closed_loop():
+    """Six closed-loop steps of paper_rigid(0) at H = 3 with either agent solver: positions
+    within 1e-3 and bearing errors within 1e-4 relative, every solve recorded optimal. (Both
+    solve the same programs to 1e-7 in the objective; the inputs, weakly determined by energy
+    weights 0.01, then differ by about 1e-4 per step: measured 1.1e-4 in position after 6.)"""
+    pytest.importorskip("numba")
+    sc = S.paper_rigid(0)
+    a = simulate(sc, DecentralizedMPC(horizon=3), steps=6)
+    b = simulate(sc, DecentralizedMPC(horizon=3, solver="ipm"), steps=6)
+    assert list(b.status) == ["optimal"] * 6
+    assert all(set(i["agent_statuses"]) == {"optimal"} for i in b.info)
+    np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(b.bearing_error, a.bearing_error, rtol=1e-4, atol=0)
