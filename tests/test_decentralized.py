@@ -87,7 +87,9 @@ def step7():
     """paper_rigid(0) after 3 steps at H = 3 (a non-trivial nominal), one group, the step's
     programs built, and the centralized program of the same step."""
     sc = S.paper_rigid(0)
-    c, st = _controller_at(sc, 3, horizon=3, sweeps=1, coordination="jacobi", lazy_pairs=False)
+    c, st = _controller_at(
+        sc, 3, horizon=3, sweeps=1, coordination="jacobi", lazy_pairs=False, solver="clarabel"
+    )
     c.begin(st)
     return sc, c, st, _central(sc, c, st)
 
@@ -188,7 +190,8 @@ def test_rounds_approach_the_centralized_plan(coordination):
     separation radius 0 (the rows only keep pairs from swapping sides, none binds): after 32
     sweeps the objective is within 6e-8 (Jacobi) / 3e-7 (Gauss-Seidel) of the optimum
     (|F*| ~ 4-13), the first inputs within 1.2e-3 / 1.3e-4, and both keep converging (2e-5 /
-    1.5e-5 after 64). With a binding separation row the sweeps can stall short of it
+    1.5e-5 after 64; measured with the Clarabel agents, the default IPM agents meet the same
+    bounds). With a binding separation row the sweeps can stall short of it
     (``docs/formulation.md`` section 14)."""
     sc = S.paper_rigid(0)
     tight = {k: TIGHT[k] for k in ("tol_gap_abs", "tol_gap_rel", "tol_feas")}

@@ -132,9 +132,11 @@ class DecentralizedMPC:
         rows with their exact penalty), imposed on every pair that can come that close within
         the horizon, measured or not.
     solver : str
-        A registered agent solver (:func:`~.solvers.register_agent_solver`): ``"clarabel"``
-        (one persistent Clarabel solver per agent), ``"clarabel-block"``, or ``"ipm"``
-        (``trajopt.solvers``' batched interior-point method, where installed).
+        A registered agent solver (:func:`~.solvers.register_agent_solver`): ``"ipm"`` (the
+        default: ``trajopt.solvers``' batched interior-point method, one compiled call per
+        batch, each agent with its own iterates; about half Clarabel's CPU time per team step,
+        ``docs/performance.md``; its kernels are compiled on first use and cached on disk),
+        ``"clarabel"`` (one persistent Clarabel solver per agent) or ``"clarabel-block"``.
     lazy_pairs : bool
         Put a pair's separation rows into an agent's program only when they are near binding
         at the nominal, were there at the last step, or the agent's solution violates them
@@ -167,7 +169,7 @@ class DecentralizedMPC:
     >>> from trajopt import scenario as S
     >>> from trajopt.simulate import simulate
     >>> sc = S.paper_rigid(0)
-    >>> tr = simulate(sc, DecentralizedMPC(horizon=2, sweeps=2), steps=3)
+    >>> tr = simulate(sc, DecentralizedMPC(horizon=2, sweeps=2, solver="clarabel"), steps=3)
     >>> tr.status.tolist(), bool(tr.bearing_error[-1] < tr.bearing_error[0])
     (['optimal', 'optimal', 'optimal'], True)
     >>> sorted(tr.info[0]["agent_statuses"].items())
@@ -185,7 +187,7 @@ class DecentralizedMPC:
         bearing_model: str = "coupled",
         trust_radius: float = 0.25,
         safety: float = DEFAULT_TRANSIT,
-        solver: str = "clarabel",
+        solver: str = "ipm",
         lazy_pairs: bool = True,
         partitions: int = 1,
         client: Any = None,

@@ -11,10 +11,12 @@ distributed run that reproduces the in-process one, rest on that). Built in:
 * ``"clarabel-block"``: the same programs stacked into one block-diagonal Clarabel program per
   call (linear in the batch, but one interior-point iteration for all: iteration count, step
   sizes and hence the answers depend on which agents are solved together). Kept to measure that
-  choice (``docs/performance.md``).
+  choice (``docs/performance.md``);
+* ``"ipm"`` (:class:`IpmAgents`, the controller's default): ``trajopt.solvers.solve_ocp``, a
+  batched interior-point method for stage-wise QPs with small PSD cones in compiled code, each
+  problem of the batch with its own iterates and step sizes, one call per batch.
 
-A further solver (e.g. a batched interior-point method for stage-wise QPs) plugs in with
-:func:`register_agent_solver`.
+Further solvers plug in with :func:`register_agent_solver`.
 """
 
 from __future__ import annotations
