@@ -584,7 +584,10 @@ class IpmAgents:
 
     Clarabel-named settings that the solver knows are passed on (``tol_gap_abs``, ...); an
     agent that does not end ``solved`` is retried with
-    :data:`~trajopt.controllers.convex.RETRY_SETTINGS` like the Clarabel solver's agents.
+    :data:`~trajopt.controllers.convex.RETRY_SETTINGS` like the Clarabel solver's agents. Each
+    agent's program is solved with its used separation slots only (one call per distinct slot
+    count): an idle slot is a variable of the interior-point iteration, so padding to the
+    batch's capacity would make an agent's answer depend on the agents batched with it.
     """
 
     name = "ipm"
@@ -610,28 +613,43 @@ class IpmAgents:
     ) -> BatchSolution:
         from dataclasses import fields
 
-        from trajopt.solvers import OCPProblem, OCPSettings, solve_ocp
+        from trajopt.solvers import OCPSettings
 
         select = np.asarray(select, dtype=np.int64)
         out = _empty_solution(prog, len(select))
         known = {f.name for f in fields(OCPSettings)}
         base = {**CLARABEL_SETTINGS, **settings}
-        todo = np.arange(len(select))
+        counts = prog.slots[select]
+        for k in np.unique(counts).tolist():
+            # each agent's program with its own slots only (the used slots come first), so that
+            # its answer does not depend on which agents share its batch
+            mine = np.flatnonzero(counts == k)
+            arrays = _with_slots(prog, select[mine], int(k))
+            out.u[mine, :, NU0 + k :] = 0.0
+            self._solve_batch(arrays, mine, out, known, base)
+        return out
+
+    @staticmethod
+    def _solve_batch(arrays: dict, rows: Array, out: BatchSolution, known: set, base: dict):
+        from trajopt.solvers import OCPProblem, OCPSettings, solve_ocp
+
+        nu = arrays["B"].shape[-1]
+        todo = np.arange(len(rows))
         for extra in [{}] + list(RETRY_SETTINGS):
             if not len(todo):
                 break
             opts = {k: v for k, v in {**base, **extra}.items() if k in known}
-            arrays = {k: a[select[todo]] for k, a in prog.ocp_fields().items()}
+            part = {k: a[todo] for k, a in arrays.items()}
             t0 = time.perf_counter()
             try:
-                sol = solve_ocp(OCPProblem(**arrays), OCPSettings(**opts), check_convexity=False)
+                sol = solve_ocp(OCPProblem(**part), OCPSettings(**opts), check_convexity=False)
             except BaseException as exc:
                 if not recordable_error(exc):
                     raise
-                out.attempts[todo] += 1
+                out.attempts[rows[todo]] += 1
                 break
             share = (time.perf_counter() - t0) / len(todo)
-            for j, pos in enumerate(todo.tolist()):
+            for j, pos in enumerate(rows[todo].tolist()):
                 word = sol.status[j]
                 out.status[pos] = IPM_STATUS.get(word, "solver_error")
                 out.solver_word[pos] = word
@@ -640,9 +658,23 @@ class IpmAgents:
                 out.solve_time[pos] += share
                 out.wall_time[pos] += share
                 if out.status[pos] in ("optimal", "optimal_inaccurate"):
-                    out.x[pos], out.u[pos] = sol.x[j], sol.u[j]
-            todo = todo[[out.status[p] != "optimal" for p in todo.tolist()]]
-        return out
+                    out.x[pos], out.u[pos, :, :nu] = sol.x[j], sol.u[j]
+            todo = todo[[out.status[p] != "optimal" for p in rows[todo].tolist()]]
+
+
+def _with_slots(prog: StagePrograms, rows: Array, k: int) -> dict[str, Array]:
+    """The programs of the agents ``rows`` as ``OCPProblem`` arrays with their first ``k``
+    separation slots only (inputs ``NU0 + k``, rows ``NC0 + 2 k``)."""
+    nu, nc = NU0 + k, NC0 + 2 * k
+    a = {key: v[rows] for key, v in prog.ocp_fields().items()}
+    a["B"] = a["B"][..., :nu]
+    a["R"] = a["R"][..., :nu, :nu]
+    a["r"] = a["r"][..., :nu]
+    a["C"] = a["C"][:, :, :nc]
+    a["D"] = a["D"][:, :, :nc, :nu]
+    a["lo"] = a["lo"][:, :, :nc]
+    a["hi"] = a["hi"][:, :, :nc]
+    return a
 
 
 Factory = Callable[[], AgentSolver]
