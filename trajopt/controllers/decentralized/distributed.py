@@ -8,7 +8,8 @@ boundary agents (those in other partitions' halos). The computation is the in-pr
 by group, so a run on a cluster reproduces the in-process run with the same ``partitions``
 (``tests/test_decentralized_dask.py``).
 
-Start a cluster as for sweeps (``environment.md``), then::
+Start a scheduler and single-threaded workers (``docs/performance.md``, "The decentralized
+convex MPC"), then::
 
     from dask.distributed import Client
     from trajopt.controllers import DecentralizedMPC
