@@ -26,10 +26,8 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   case's KKT pattern (``scaling_work_fit``). Cases are run by increasing N H; a case whose time,
   predicted from the fit so far, exceeds the budget is recorded as skipped with its prediction,
   never silently dropped.
-* ``decentralized``: :func:`trajopt.bench_decentralized.bench_decentralized` at the level's
-  ``BenchConfig.decentralized`` (one agent's solve of :class:`~trajopt.controllers.
-  DecentralizedMPC` beside the fast step, team steps for N up to 300 (quick) or 1000 (full),
-  their exponent, and closed-loop steps to 1e-6 of both MPCs).
+* ``decentralized``: :func:`trajopt.bench_decentralized.bench_decentralized` at the same level
+  (DecentralizedMPC's agent solve and team steps, N up to 300 (quick) or 1000 (full)).
 
 Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
 before and after) is stored with every result. The performance section of ``comparison.pdf``
@@ -543,7 +541,6 @@ class BenchConfig:
                 "scaling_steps": 4,
                 "case_budget_s": 600.0,
                 "total_budget_s": 3600.0,
-                "decentralized": "full",
             },
             "quick": {
                 "mpc_states": 6,
@@ -556,7 +553,6 @@ class BenchConfig:
                 "scaling_steps": 2,
                 "case_budget_s": 40.0,
                 "total_budget_s": 150.0,
-                "decentralized": "quick",
             },
             "report": {
                 "mpc_states": 3,
@@ -569,11 +565,10 @@ class BenchConfig:
                 "scaling_steps": 1,
                 "case_budget_s": 5.0,
                 "total_budget_s": 30.0,
-                "decentralized": "report",
             },
         }
         if level in sizes:
-            return cls(level=level, **sizes[level])
+            return cls(level=level, decentralized=level, **sizes[level])
         raise InputError(f"unknown benchmark level {level!r} (full, quick, report)")
 
 
@@ -586,9 +581,8 @@ def run(
     """Run the benchmark at ``level`` (see :class:`BenchConfig`) and return the JSON-able result.
 
     ``mpc=False`` skips the MPC-step comparison (``mpc_step`` is then None), ``ipopt=False`` its
-    IPOPT part. One process measures a configuration once: a second call with the same
-    configuration and code returns a copy of the first result (the report's sections that show
-    the benchmark share one run).
+    IPOPT part. A configuration is measured once per process: later calls return copies (the
+    report's sections that show the benchmark share one run).
     """
     cfg = BenchConfig.make(level)
     key = (cfg, bool(mpc), bool(ipopt), _code())
@@ -601,9 +595,7 @@ def run(
 _RUNS: dict[tuple, dict[str, Any]] = {}
 
 
-def _run(
-    cfg: BenchConfig, progress: Callable[[str], None] | None, mpc: bool, ipopt: bool
-) -> dict[str, Any]:
+def _run(cfg: BenchConfig, progress: Callable | None, mpc: bool, ipopt: bool) -> dict[str, Any]:
     level = cfg.level
     say = progress or (lambda s: None)
     started = time.perf_counter()
@@ -690,52 +682,6 @@ def _kkt_lines(k: dict[str, Any] | None, fast_s: float | None) -> list[str]:
     ]
 
 
-def _decentralized_lines(d: dict[str, Any] | None) -> list[str]:
-    """The ``decentralized`` block (:mod:`trajopt.bench_decentralized`) for the table."""
-    if not d:
-        return []
-    from trajopt.bench_decentralized import TARGETS as DT
-
-    a = d["agent"]
-    lines = [
-        "",
-        f"DecentralizedMPC ({d['level']}), {a['agents']} agents, H = {a['horizon']}, "
-        f"{a['states']} states (median wall time)",
-        f"  one agent's solve               {format_seconds(d['agent_median_s']):>10}   "
-        f"target <= {format_seconds(DT['agent_median_s'])}",
-        f"  centralized fast step, same run {format_seconds(d['central_fast_median_s']):>10}   "
-        f"ratio {format_seconds(d['agent_speedup_vs_central'], '')}x "
-        f"(target >= {DT['agent_speedup_vs_central']:g}x)",
-        f"  whole team step                 {format_seconds(a['team_step_median_s']):>10}",
-        "  team step on sparse random rigid graphs:",
-        f"  {'N':>5} {'H':>3} {'median/step':>12} {'CPU/step':>10} {'peak MB':>8}  note",
-    ]
-    for r in d["scaling"]:
-        if r.get("skipped"):
-            note = f"skipped, predicted {format_seconds(r.get('predicted_s'))}"
-        else:
-            note = ", ".join(sorted(set(r["statuses"])))
-        lines.append(
-            f"  {r['agents']:>5} {r['horizon']:>3} {format_seconds(r['median_s']):>12} "
-            f"{format_seconds(r.get('cpu_median_s')):>10} "
-            f"{format_seconds(r.get('peak_memory_mb'), ''):>8}  {note}"
-        )
-    exp, cpu = d.get("scaling_exponent"), d.get("scaling_cpu_exponent")
-    lines.append(
-        "  fitted exponent of team-step time vs N: "
-        + ("-" if exp is None else f"{exp:.2f}")
-        + ("" if cpu is None else f" (CPU time {cpu:.2f})")
-        + f" (target <= {DT['scaling_exponent']})"
-    )
-    big = d.get("n1000_h10_s")
-    lines.append(
-        "  1000 agents, H = 10: "
-        + ("not run" if big is None else format_seconds(big))
-        + f" per team step (target <= {format_seconds(DT['n1000_h10_s'])})"
-    )
-    return lines
-
-
 def format_table(res: dict[str, Any]) -> str:
     """The human-readable summary printed by ``trajopt bench``."""
     m = res["mpc_step"]
@@ -810,7 +756,10 @@ def format_table(res: dict[str, Any]) -> str:
         )
         + f" per step (target <= {format_seconds(TARGETS['n1000_h10_s'])})"
     )
-    lines += _decentralized_lines(res.get("decentralized"))
+    if res.get("decentralized"):
+        from trajopt.bench_decentralized import format_lines
+
+        lines += ["", *format_lines(res["decentralized"])]
     lines.append(f"\n(total {res['seconds']:.0f} s)")
     return "\n".join(lines)
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.bench import machine_info, peak_memory_mb, reset_peak_memory
+from trajopt.bench import format_seconds, machine_info, peak_memory_mb, reset_peak_memory
 from trajopt.scenario import sparse_rigid
 
 #: Targets of issue 14 (reported beside the measurements, never asserted in a test).
@@ -244,6 +244,48 @@ def bench_decentralized(
     return out
 
 
+def format_lines(d: dict[str, Any]) -> list[str]:
+    """The block as lines of the table ``trajopt bench`` prints."""
+    DT = TARGETS
+    a = d["agent"]
+    lines = [
+        f"DecentralizedMPC ({d['level']}), {a['agents']} agents, H = {a['horizon']}, "
+        f"{a['states']} states (median wall time)",
+        f"  one agent's solve               {format_seconds(d['agent_median_s']):>10}   "
+        f"target <= {format_seconds(DT['agent_median_s'])}",
+        f"  centralized fast step, same run {format_seconds(d['central_fast_median_s']):>10}   "
+        f"ratio {format_seconds(d['agent_speedup_vs_central'], '')}x "
+        f"(target >= {DT['agent_speedup_vs_central']:g}x)",
+        f"  whole team step                 {format_seconds(a['team_step_median_s']):>10}",
+        "  team step on sparse random rigid graphs:",
+        f"  {'N':>5} {'H':>3} {'median/step':>12} {'CPU/step':>10} {'peak MB':>8}  note",
+    ]
+    for r in d["scaling"]:
+        if r.get("skipped"):
+            note = f"skipped, predicted {format_seconds(r.get('predicted_s'))}"
+        else:
+            note = ", ".join(sorted(set(r["statuses"])))
+        lines.append(
+            f"  {r['agents']:>5} {r['horizon']:>3} {format_seconds(r['median_s']):>12} "
+            f"{format_seconds(r.get('cpu_median_s')):>10} "
+            f"{format_seconds(r.get('peak_memory_mb'), ''):>8}  {note}"
+        )
+    exp, cpu = d.get("scaling_exponent"), d.get("scaling_cpu_exponent")
+    lines.append(
+        "  fitted exponent of team-step time vs N: "
+        + ("-" if exp is None else f"{exp:.2f}")
+        + ("" if cpu is None else f" (CPU time {cpu:.2f})")
+        + f" (target <= {DT['scaling_exponent']})"
+    )
+    big = d.get("n1000_h10_s")
+    lines.append(
+        "  1000 agents, H = 10: "
+        + ("not run" if big is None else format_seconds(big))
+        + f" per team step (target <= {format_seconds(DT['n1000_h10_s'])})"
+    )
+    return lines
+
+
 __all__ = [
     "CONVERGED",
     "LEVELS",
@@ -252,5 +294,6 @@ __all__ = [
     "bench_decentralized",
     "convergence_case",
     "fit_agents_exponent",
+    "format_lines",
     "scaling_case",
 ]
