@@ -70,9 +70,11 @@ def _fit_text(fit: dict[str, float] | None) -> str:
     return "-" if fit is None else f"N^{fit['exponent']:.2f} ({fit['points']} sizes)"
 
 
-def _draw_steps(cen: list, dec: list, fits: dict[str, dict | None]):
+def _draw(cen: list, dec: list, fits: dict[str, dict | None], rows: list[dict]):
+    """Left: step time against N; right (with convergence rows): steps to 1e-6 against N."""
+
     def draw(fig) -> None:
-        ax = fig.add_subplot(1, 1, 1)
+        ax = fig.add_subplot(1, 2 if rows else 1, 1)
         for pts, fit, mark, label in (
             (cen, fits["central"], "o", "ConvexMPC (fast), one step"),
             (dec, fits["decentralized"], "s", "DecentralizedMPC, one team step"),
@@ -92,41 +94,40 @@ def _draw_steps(cen: list, dec: list, fits: dict[str, dict | None]):
                     label=f"fit ~ N^{fit['exponent']:.2f}",
                 )
         ax.axhline(1.0, color="r", lw=0.6, ls=":", label="1 s")
-        ax.set_xlabel("agents N")
-        ax.set_ylabel(f"median wall time per step (s), H = {HORIZON}")
+        ax.set_xlabel("agents N", fontsize=8)
+        ax.set_ylabel(f"s per step (median), H = {HORIZON}", fontsize=8)
+        ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6)
+        if rows:
+            _draw_convergence(fig.add_subplot(1, 2, 2), rows)
         fig.tight_layout()
 
     return draw
 
 
-def _draw_convergence(rows: list[dict]):
-    def draw(fig) -> None:
-        ax = fig.add_subplot(1, 1, 1)
-        for key, mark, label in (
-            ("central", "o", "ConvexMPC"),
-            ("decentralized", "s", "DecentralizedMPC"),
-        ):
-            hit = [(r["agents"], r[f"{key}_steps"]) for r in rows if r.get(f"{key}_steps")]
-            miss = [(r["agents"], r["budget"]) for r in rows if not r.get(f"{key}_steps")]
-            (line,) = ax.loglog([p[0] for p in hit], [p[1] for p in hit], mark, label=label)
-            if miss:
-                ax.loglog(
-                    [p[0] for p in miss],
-                    [p[1] for p in miss],
-                    mark,
-                    mfc="none",
-                    color=line.get_color(),
-                    label=f"{label}: not reached within the budget",
-                )
-        ax.set_xlabel("agents N")
-        ax.set_ylabel("closed-loop steps to bearing error 1e-6")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-
-    return draw
+def _draw_convergence(ax, rows: list[dict]) -> None:
+    for key, mark, label in (
+        ("central", "o", "ConvexMPC"),
+        ("decentralized", "s", "DecentralizedMPC"),
+    ):
+        hit = [(r["agents"], r[f"{key}_steps"]) for r in rows if r.get(f"{key}_steps")]
+        miss = [(r["agents"], r["budget"]) for r in rows if not r.get(f"{key}_steps")]
+        (line,) = ax.loglog([p[0] for p in hit], [p[1] for p in hit], mark, label=label)
+        if miss:
+            ax.loglog(
+                [p[0] for p in miss],
+                [p[1] for p in miss],
+                mark,
+                mfc="none",
+                color=line.get_color(),
+                label=f"{label}: not reached within the budget",
+            )
+    ax.set_xlabel("agents N", fontsize=8)
+    ax.set_ylabel("steps to bearing error 1e-6", fontsize=8)
+    ax.tick_params(labelsize=7, which="both")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=6)
 
 
 def _convergence_table(rows: list[dict]) -> Table:
@@ -185,9 +186,10 @@ def _findings(d: dict[str, Any], fits: dict[str, dict | None], rows: list[dict])
         )
     ratios = [r["steps_ratio"] for r in rows if r.get("steps_ratio")]
     if ratios:
+        span = f"{min(ratios):.2f}" + (f"-{max(ratios):.2f}" if len(ratios) > 1 else "")
         out.append(
-            "To bearing error 1e-6 the decentralized controller took "
-            f"{min(ratios):.2f}-{max(ratios):.2f}× the centralized steps where both reached it."
+            f"To bearing error 1e-6 the decentralized controller took {span}× the centralized "
+            "steps where both reached it."
         )
     return out
 
@@ -217,25 +219,22 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         c.add_figure(
             FigureSpec(
                 "scale_steps",
-                _draw_steps(cen, dec, fits),
-                f"Median wall time per step against N at H = {HORIZON} on log axes, each with "
-                "its least-squares power law; the centralized step solves the whole team's "
+                _draw(cen, dec, fits, rows),
+                f"Left: median wall time per step against N at H = {HORIZON} on log axes, each "
+                "with its least-squares power law; the centralized step solves the whole team's "
                 "program, the decentralized one every agent's programs over its coordination "
-                "rounds, in one process.",
-                size=(5.6, 3.3),
+                "rounds, in one process."
+                + (
+                    " Right: closed-loop steps to bearing error 1e-6 (hollow: not reached "
+                    "within the budget, drawn at the budget)."
+                    if rows
+                    else ""
+                ),
+                size=(6.5, 2.8) if rows else (5.0, 2.8),
             )
         )
     if rows:
         c.add_table(_convergence_table(rows))
-        c.add_figure(
-            FigureSpec(
-                "scale_convergence",
-                _draw_convergence(rows),
-                "Closed-loop steps to bearing error 1e-6 against N (hollow: not reached within "
-                "the budget, drawn at the budget).",
-                size=(5.0, 3.0),
-            )
-        )
     summary["central_steps"] = cen
     summary["decentralized_steps"] = dec
     summary["convergence"] = [

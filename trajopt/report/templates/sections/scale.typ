@@ -22,15 +22,13 @@
     [
       Fitted at H = #d.horizon: ConvexMPC #d.central_fit, DecentralizedMPC #d.decentralized_fit.
       One agent's solve at 7 agents took #d.agent (median) beside #d.central_step for the
-      centralized step of the same run. A team step runs every agent's solves one after
-      another in this process; on a cluster the partitions' solves run in parallel, so the
-      wall time of a team step divides by the number of workers, less the messages.
+      centralized step of the same run. A team step here runs every agent's solves in this
+      process (one batch per coordination round); on a cluster the partitions' solves run in
+      parallel, so the solve time of a team step divides by the number of workers' cores, less
+      the messages (docs/performance.md).
     ]
   } else [
     The decentralized benchmark was not part of this benchmark result.
   ]
-  if s.table_keys.contains("convergence") {
-    data-table(s.tables.convergence)
-    data-figure(s.figures.scale_convergence)
-  }
+  if s.table_keys.contains("convergence") { data-table(s.tables.convergence) }
 }
