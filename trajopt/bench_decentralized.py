@@ -43,7 +43,7 @@ TARGETS = {
 }
 #: Levels: the team sizes of the scaling rows, closed-loop steps per row, per-row budget (s).
 #: ``convergence``: (agents, horizon, step budget) of the closed-loop rows (7: ``paper_rigid(0)``,
-#: more: ``sparse_rigid(n, 0)``).
+#: more: ``sparse_rigid(n, 0)``; the larger teams only in the full run, whose rows take minutes).
 LEVELS = {
     "full": {
         "agents": (7, 30, 100, 300, 1000), "steps": 3, "states": 12, "budget_s": 900.0,
@@ -51,7 +51,7 @@ LEVELS = {
     },
     "quick": {
         "agents": (7, 30, 100, 300), "steps": 2, "states": 6, "budget_s": 300.0,
-        "convergence": ((7, 3, 300), (30, 3, 400)),
+        "convergence": ((7, 3, 300),),
     },
     "report": {
         "agents": (7, 15, 30), "steps": 1, "states": 3, "budget_s": 30.0,
