@@ -456,16 +456,15 @@ def test_partitioned_run_in_process_is_the_single_group_run():
     np.testing.assert_array_equal(a.rotations, b.rotations)
 
 
-@pytest.mark.parametrize("solver", ["ipm", "clarabel"])
-def test_grouping_does_not_change_a_bit_when_slot_counts_differ(solver):
+def test_grouping_does_not_change_a_bit_when_slot_counts_differ():
     """Regression: the IPM agents were solved padded to their batch's slot capacity (idle
     slacks are variables of the iteration), so on sparse_rigid(30), H = 10, where agents hold
     different numbers of separation slots, 1 and 2 partitions differed by 3e-4 in position
-    after 3 steps. Each agent is now solved with its own slots."""
+    after 3 steps. Each agent is now solved with its own slots (as the Clarabel agents were)."""
     sc, _ = S.sparse_rigid(30, seed=0)
-    a = DecentralizedMPC(horizon=10, solver=solver, partitions=1)
+    a = DecentralizedMPC(horizon=10, solver="ipm", partitions=1)
     ta = simulate(sc, a, steps=2)
-    tb = simulate(sc, DecentralizedMPC(horizon=10, solver=solver, partitions=2), steps=2)
+    tb = simulate(sc, DecentralizedMPC(horizon=10, solver="ipm", partitions=2), steps=2)
     assert len(set(a.groups[0].program().slots.tolist())) > 1  # the case of the bug
     np.testing.assert_array_equal(ta.positions, tb.positions)
     np.testing.assert_array_equal(ta.rotations, tb.rotations)
