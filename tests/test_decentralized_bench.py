@@ -150,3 +150,15 @@ def test_scale_section_shows_the_fitted_exponents_and_steps(tmp_path):
     assert res["fits"]["central"]["points"] == 4  # the H = 5 row is not fitted
     assert abs(res["fits"]["decentralized"]["exponent"] - 0.9) < 1e-9
     assert res["convergence"][1]["central_steps"] is None
+
+
+def test_table_lines_show_the_block(tiny_block):
+    """What ``trajopt bench`` prints of the block: the agent solve with its target, one line per
+    team size, the exponent as measured."""
+    lines = bench_decentralized.format_lines(tiny_block)
+    text = "\n".join(lines)
+    assert lines[0].startswith("DecentralizedMPC (tiny), 7 agents, H = 2")
+    assert "one agent's solve" in text and "target <= 5 ms" in text
+    rows = [ln.split() for ln in lines if ln.split()[:2] in (["7", "2"], ["10", "2"])]
+    assert [r[0] for r in rows] == ["7", "10"]
+    assert f"{tiny_block['scaling_exponent']:.2f}" in text
