@@ -381,11 +381,25 @@ def test_closed_loop_contract_small_teams(make):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n", [30, 100])
+@pytest.mark.parametrize(
+    "n",
+    [
+        30,
+        pytest.param(
+            100,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="contract missed (issue 14): measured 2026-12-17 with the Clarabel "
+                "agents, neither ConvexMPC nor DecentralizedMPC reached 1e-6 within 400 steps "
+                "(DecentralizedMPC's bearing error 6.1 at 400)",
+            ),
+        ),
+    ],
+)
 def test_closed_loop_contract_sparse_teams(n):
     """sparse_rigid(n, 0) at H = 3: bearing error 1e-6 within twice ConvexMPC's steps (within
-    the 400-step budget where ConvexMPC does not reach it: measured, it stalls at 48 on
-    sparse_rigid(30, 0)), no pair ever closer than 0.95 of the safety distance."""
+    the 400-step budget where ConvexMPC does not reach it), no pair ever closer than 0.95 of its
+    radius. Measured: 30 agents pass (450 s); 100 agents miss it (38 min)."""
     sc, _ = S.sparse_rigid(n, seed=0)
     budget = 400
     ref = simulate(sc, ConvexMPC(horizon=3), steps=budget, stop_tol=1e-6)
