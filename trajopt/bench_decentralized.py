@@ -280,8 +280,8 @@ def format_lines(d: dict[str, Any]) -> list[str]:
     big = d.get("n1000_h10_s")
     lines.append(
         "  1000 agents, H = 10: "
-        + ("not run" if big is None else format_seconds(big))
-        + f" per team step (target <= {format_seconds(DT['n1000_h10_s'])})"
+        + ("not run" if big is None else f"{format_seconds(big)} per team step")
+        + f" (target <= {format_seconds(DT['n1000_h10_s'])} per team step)"
     )
     return lines
 
