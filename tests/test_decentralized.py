@@ -10,8 +10,6 @@ centralized step program of the same nominal, guarded pairs and trust radii.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.spatial.distance import pdist
@@ -60,13 +58,18 @@ def _central(sc, c: DecentralizedMPC, state: State) -> ClarabelBackend:
     spec = ProgramSpec(
         n=sc.n, edges=sc.edges, pairs=ls["pairs"], horizon=H, eps=sc.step, W1=sc.W1, W2=sc.W2,
         v_max=sc.v_max, omega_max=sc.omega_max, cos_floor=cos_floor(sc.step, sc.omega_max),
-        bearing_model=c.bearing_model,
+        bearing_model=c.bearing_model, alignment_margin=c.alignment_margin,
     )  # fmt: skip
     vbar = c.groups[0].nominal()["vbar"]
     be = ClarabelBackend(spec)
     radii = _pair_radii(c, state.positions, ls["pairs"])
     d = step_data(spec, sc.desired_bearings, state.positions, ls["P"], ls["R"], vbar, 1.0, radii)
-    be.fill(dataclasses.replace(d, rho=ls["rho"][:, None]))
+    be.fill(d)
+    # the backend takes one trust radius per stage; the agents have one per agent and stage
+    rho = ls["rho"][None, :, None] * (1.0 + c.trust_growth * np.arange(H))[:, None, None]
+    be.b[be.rows["trust"][0].ravel()] = (rho + d.pbar).ravel()
+    be.b[be.rows["trust"][1].ravel()] = (rho - d.pbar).ravel()
+    be._deviations(d)  # the solver works in deviations from the nominal: refresh them
     return be
 
 
@@ -130,7 +133,7 @@ def test_centralized_optimum_is_a_fixed_point_of_every_agent_program(step7):
     centralized program; the centralized block is feasible for the agent's program."""
     sc, c, st, be = step7
     att = be.solve(TIGHT)
-    assert att.status == "optimal"
+    assert att.status in ("optimal", "optimal_inaccurate")  # 1e-10 asked; checked below
     star = {"X": att.plan.X, "v": att.plan.v, "omega": att.plan.omega, "p": att.plan.p}
     g = c.groups[0]
     prog = g.program()
@@ -187,12 +190,12 @@ def test_jacobi_rounds_descend_on_the_centralized_program(step7):
 def test_rounds_approach_the_centralized_plan(coordination):
     """As the sweeps grow the team plan approaches the centralized optimum of the same step.
     Reached on paper_rigid(0) after 3 steps, H = 3, agents and reference solved to 1e-10,
-    separation radius 0 (the rows only keep pairs from swapping sides, none binds): after 32
-    sweeps the objective is within 6e-8 (Jacobi) / 3e-7 (Gauss-Seidel) of the optimum
-    (|F*| ~ 4-13), the first inputs within 1.2e-3 / 1.3e-4, and both keep converging (2e-5 /
-    1.5e-5 after 64; measured with the Clarabel agents, the default IPM agents meet the same
-    bounds). With a binding separation row the sweeps can stall short of it
-    (``docs/formulation.md`` section 14)."""
+    separation radius 0 (the rows only keep pairs from swapping sides, none binds), ConvexMPC's
+    default model (alignment margin 0.05, growing trust): after 32 sweeps the objective gap
+    fell from 1.9 to 3.6e-6 (Jacobi) and from 2.7e-2 to 3.1e-5 (Gauss-Seidel), the first inputs
+    to within 5.2e-3 / 1.5e-2 of the centralized ones. (With the paper's alignment, margin 1,
+    the gaps were 6e-8 / 3e-7: the margin removes curvature the block iterations used.) With a
+    binding separation row the sweeps can stall short of it (``docs/formulation.md`` 14.4)."""
     sc = S.paper_rigid(0)
     tight = {k: TIGHT[k] for k in ("tol_gap_abs", "tol_gap_rel", "tol_feas")}
     kw = dict(horizon=3, sweeps=1, coordination=coordination, safety=0.0, solver_options=tight)
@@ -210,8 +213,9 @@ def test_rounds_approach_the_centralized_plan(coordination):
             du.append(max(np.abs(it["v"][0] - att.plan.v[0]).max(),
                           np.abs(it["omega"][0] - att.plan.omega[0]).max()))  # fmt: skip
     c.end()
-    assert gaps[-1] < 1e-6 and du[-1] < 5e-3, (gaps, du)
-    assert gaps[-1] < 1e-3 * gaps[0] and du[-1] < 0.1 * du[0], (gaps, du)
+    assert gaps[-1] < 1e-4 and du[-1] < 3e-2, (gaps, du)
+    assert gaps[-1] < 3e-3 * gaps[0] and du[-1] < 0.1 * du[0], (gaps, du)
+    assert gaps[2] < gaps[1] < gaps[0], gaps
 
 
 # --------------------------------------------------------------------------- locality
@@ -487,8 +491,8 @@ def test_grouping_does_not_change_a_bit_when_slot_counts_differ():
 def test_lazy_pairs_give_the_answers_of_the_programs_with_every_pair():
     """Pairs enter a program only when near binding or violated, and the step's answer is that
     of the programs holding every pair that can bind (to the solvers' tolerance, on a crowded
-    random start where 48 pairs can bind), from programs with far fewer separation rows; every
-    candidate row holds at the final iterate."""
+    random start where 48 pairs can bind; measured 2.6e-3 in the first inputs), from programs
+    with far fewer separation rows; every candidate row holds at the final iterate."""
     sc, _ = S.sparse_rigid(30, seed=0)
     out = {}
     for lazy in (True, False):
@@ -499,7 +503,7 @@ def test_lazy_pairs_give_the_answers_of_the_programs_with_every_pair():
     (v1, w1, i1, p1, pairs, ds), (v2, w2, i2, _, _, _) = out[True], out[False]
     assert i1["guarded_pairs"] == i2["guarded_pairs"] > 20
     assert i1["pair_rows_in_programs"] < 0.5 * i2["pair_rows_in_programs"]
-    assert max(np.abs(v1 - v2).max(), np.abs(w1 - w2).max()) < 2e-3
+    assert max(np.abs(v1 - v2).max(), np.abs(w1 - w2).max()) < 5e-3
     # every candidate pair's distance at every planned stage is at least the radius
     gap = np.linalg.norm(p1[:, pairs[:, 0]] - p1[:, pairs[:, 1]], axis=-1)
     assert (gap >= ds * (1 - 1e-6)).all()

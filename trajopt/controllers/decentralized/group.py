@@ -68,6 +68,10 @@ class TeamSpec:
     bearing_model: str
     trust_radius: float
     lazy_pairs: bool = True
+    #: ConvexMPC's alignment margin and trust growth (the trust radius of stage k is ``1 +
+    #: trust_growth (k - 1)`` times that of stage 1).
+    alignment_margin: float = 1.0
+    trust_growth: float = 0.0
 
 
 class AgentGroup:
@@ -190,8 +194,9 @@ class AgentGroup:
         if (el < 0).any():  # pragma: no cover - the router always sends the edge neighbours
             raise RuntimeError("an edge neighbour's message is missing")
         bt = bearing_terms(
-            sp.bearing_model, Pn, Rn, el, np.asarray(sp.desired)[self._edge_rows], n_o
-        )
+            sp.bearing_model, Pn, Rn, el, np.asarray(sp.desired)[self._edge_rows], n_o,
+            sp.alignment_margin,
+        )  # fmt: skip
         used = np.asarray(cand_used, dtype=bool)
         glob = np.where(used, np.asarray(cand_partner, dtype=np.int64), 0)
         part = np.where(used, loc[glob], 0)
@@ -218,7 +223,8 @@ class AgentGroup:
         vb = np.swapaxes(self._vbar, 0, 1)
         self._Rb, self._vb, self._bt = Rb, vb, bt
         cap = int(active.sum(axis=1).max(initial=0))
-        self._prog = stage_programs(lim, Rb, own_P, vb, self._rho, bt, cap)
+        grow = 1.0 + sp.trust_growth * np.arange(H)
+        self._prog = stage_programs(lim, Rb, own_P, vb, self._rho[:, None] * grow, bt, cap)
         self._compact(np.arange(n_o))
         # the initial iterate: the nominal itself (feasible for every agent's program)
         wq = vee(np.swapaxes(Rb[:, :-1], -1, -2) @ Rb[:, 1:]) / lim.eps

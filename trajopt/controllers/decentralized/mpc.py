@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from trajopt.controllers.convex.model import BEARING_MODELS, SEPARATION_PENALTY, cos_floor
+from trajopt.controllers.convex.mpc import ALIGNMENT_MARGIN, TRUST_GROWTH
 from trajopt.controllers.decentralized.group import AgentGroup, TeamSpec
 from trajopt.controllers.decentralized.program import Limits
 from trajopt.controllers.decentralized.solvers import agent_solver_names
@@ -122,9 +123,13 @@ class DecentralizedMPC:
     bearing_model : {"coupled", "joint", "split"}
         ConvexMPC's bearing model (``docs/formulation.md`` 10.2).
     trust_radius : float
-        Agent i's planned positions stay within ``trust_radius x`` its shortest current edge,
-        or its distance to the nearest agent if that is shorter, of the nominal, per
-        coordinate.
+        Agent i's planned positions of stage 1 stay within ``trust_radius x`` its shortest
+        current edge, or its distance to the nearest agent if that is shorter, of the nominal,
+        per coordinate; stage k within ``1 + trust_growth (k - 1)`` times that.
+    alignment_margin, trust_growth : float
+        ConvexMPC's (same defaults): the coupled bearing model's alignment margin
+        (:func:`~trajopt.controllers.convex.model.bearing_model_data`) and the growth of the
+        trust radius along the horizon.
     safety : float
         The transit fraction of the separation rule of (H)
         (:class:`~trajopt.controllers.horizon.SeparationRule`, as ConvexMPC): a pair keeps
@@ -192,8 +197,16 @@ class DecentralizedMPC:
         partitions: int = 1,
         client: Any = None,
         solver_options: dict[str, Any] | None = None,
+        alignment_margin: float = ALIGNMENT_MARGIN,
+        trust_growth: float = TRUST_GROWTH,
     ) -> None:
         self.horizon = check_horizon(horizon)
+        for key, val, hi in (("alignment_margin", alignment_margin, 1.0),
+                             ("trust_growth", trust_growth, np.inf)):  # fmt: skip
+            if isinstance(val, bool) or not isinstance(val, int | float) or not 0 <= val <= hi:
+                raise InputError(f"{key} must be a number in [0, {hi}], got {val!r}")
+        self.alignment_margin = float(alignment_margin)
+        self.trust_growth = float(trust_growth)
         if isinstance(sweeps, bool) or not isinstance(sweeps, int | np.integer) or sweeps < 1:
             raise InputError(f"sweeps must be an integer >= 1, got {sweeps!r}")
         self.sweeps = int(sweeps)
@@ -261,6 +274,8 @@ class DecentralizedMPC:
             bearing_model=self.bearing_model,
             trust_radius=self.trust_radius,
             lazy_pairs=self.lazy_pairs,
+            alignment_margin=self.alignment_margin,
+            trust_growth=self.trust_growth,
         )
         pts = s.desired_positions if s.desired_positions is not None else s.positions
         self.parts = partition_agents(pts, self.partitions)
@@ -355,7 +370,8 @@ class DecentralizedMPC:
         # the rule of (H): r(x) (the team's RMS radius enters: one scalar per step), then
         # r_ij = min(r, |p_i - p_j|) per pair, the same at both ends
         r = hp.radius(pos)
-        pairs = self._guarded_pairs(P, rho, pos, r)
+        # the widest trust box of the horizon (stage H) bounds how far a plan strays
+        pairs = self._guarded_pairs(P, rho * (1.0 + self.trust_growth * (self.horizon - 1)), pos, r)
         partner, used = slots_of(n, pairs)
         gap = np.linalg.norm(pos[:, None] - pos[partner], axis=-1)
         radius = np.where(used, np.minimum(r, gap), 0.0)

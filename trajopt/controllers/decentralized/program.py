@@ -264,14 +264,16 @@ def bearing_terms(
     edges: NDArray[np.int_],
     desired: Array,
     n_owned: int,
+    margin: float = 1.0,
 ) -> BearingTerms:
     """:class:`BearingTerms` of the edges ``(m, 2)`` (local indices; agents ``0..n_owned-1``
     owned, every edge touching one) about the local nominal ``Pn (H+1, n_local, 3)``,
-    ``Rn (H+1, n_local, 3, 3)`` (stage 0 the current state)."""
+    ``Rn (H+1, n_local, 3, 3)`` (stage 0 the current state); ``margin`` the coupled model's
+    alignment margin (:func:`~trajopt.controllers.convex.model.bearing_model_data`)."""
     n_local = Pn.shape[1]
     H = Pn.shape[0] - 1
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    lin_X, J, K, r = bearing_model_data(model, Pn[1:], Rn[1:], edges, desired, n_local)
+    lin_X, J, K, r = bearing_model_data(model, Pn[1:], Rn[1:], edges, desired, n_local, margin)
     heads, tails = edges[:, 0], edges[:, 1]
     out_e = np.flatnonzero(heads < n_owned)
     in_e = np.flatnonzero(tails < n_owned)
@@ -340,7 +342,8 @@ def stage_programs(
     set per sweep by :func:`set_sweep_data`).
 
     ``Rn (B, H+1, 3, 3)``, ``Pn (B, H+1, 3)`` the owned agents' nominal (stage 0 the current
-    state), ``vbar (B, H, 3)`` its velocities, ``rho (B,)`` the position trust radii.
+    state), ``vbar (B, H, 3)`` its velocities, ``rho (B, H)`` the position trust radii of
+    stages 1..H.
     """
     nb, H1 = Pn.shape[:2]
     H = H1 - 1
@@ -382,8 +385,8 @@ def stage_programs(
     lo = np.full((nb, H + 1, nc), -inf)
     hi = np.full((nb, H + 1, nc), inf)
     C[:, 1:, 0:3, 9:12] = np.eye(3)
-    lo[:, 1:, 0:3] = Pn[:, 1:] - rho[:, None, None]
-    hi[:, 1:, 0:3] = Pn[:, 1:] + rho[:, None, None]
+    lo[:, 1:, 0:3] = Pn[:, 1:] - rho[:, :, None]
+    hi[:, 1:, 0:3] = Pn[:, 1:] + rho[:, :, None]
     D[:, :, 3:6, 0:3] = np.eye(3)
     D[:, :, 6:9, 3:6] = np.eye(3)
     lo[:, :H, 3:6], hi[:, :H, 3:6] = -lim.v_max, lim.v_max
