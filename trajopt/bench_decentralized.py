@@ -55,7 +55,7 @@ LEVELS = {
     },
     "report": {
         "agents": (7, 15, 30), "steps": 1, "states": 3, "budget_s": 30.0,
-        "convergence": ((7, 2, 300),),
+        "convergence": ((7, 2, 300),), "horizon": 4,
     },
 }  # fmt: skip
 #: Bearing error of the ``convergence`` rows.
@@ -193,13 +193,15 @@ def fit_agents_exponent(rows: list[dict], key: str = "median_s") -> dict[str, fl
 
 def bench_decentralized(
     level: str = "quick",
-    horizon: int = 10,
+    horizon: int | None = None,
     progress: Callable[[str], None] | None = None,
     **options: Any,
 ) -> dict[str, Any]:
-    """The ``decentralized`` block of ``trajopt bench`` at ``level`` (:data:`LEVELS`);
-    ``options`` go to :class:`DecentralizedMPC` (its defaults otherwise)."""
+    """The ``decentralized`` block of ``trajopt bench`` at ``level`` (:data:`LEVELS`), at
+    ``horizon`` (default 10; 4 at the ``report`` level, the horizon of its centralized scaling
+    rows); ``options`` go to :class:`DecentralizedMPC` (its defaults otherwise)."""
     cfg = LEVELS[level]
+    horizon = int(cfg.get("horizon", 10)) if horizon is None else int(horizon)
     say = progress or (lambda s: None)
     from trajopt.provenance import code_fingerprint
 

@@ -4,8 +4,9 @@ against the team size N, from the benchmark's JSON.
 Two measurements of :func:`trajopt.bench.run` (the same result the "Performance" section shows:
 ``out_dir/bench.json`` when measured with this code, else the reduced run of this process):
 
-* time per MPC step against N at H = 10 on log-log axes, ConvexMPC's fast step (the ``scaling``
-  rows at H = 10) beside a whole team step of :class:`~trajopt.controllers.DecentralizedMPC`
+* time per MPC step against N at the decentralized rows' horizon (H = 10; 4 in the reduced
+  benchmark of a quick report) on log-log axes, ConvexMPC's fast step (its ``scaling`` rows at
+  that horizon) beside a whole team step of :class:`~trajopt.controllers.DecentralizedMPC`
   (``decentralized.scaling``), each with its least-squares power law fitted here over the
   plotted points;
 * closed-loop steps to bearing error 1e-6 of both controllers at the same horizon against N
@@ -29,7 +30,7 @@ from trajopt.tables import Table
 
 __all__ = ["power_fit", "section"]
 
-#: The horizon of the step-time comparison.
+#: The horizon of the step-time comparison (the decentralized rows' own, where they say).
 HORIZON = 10
 
 
@@ -51,26 +52,30 @@ def power_fit(points: list[tuple[float, float]]) -> dict[str, float] | None:
     return {"exponent": float(b), "coefficient": float(np.exp(a)), "points": len(pts)}
 
 
-def _step_points(res: dict[str, Any]) -> tuple[list, list]:
-    cen = [
-        (r["agents"], r["median_s"])
-        for r in res.get("scaling") or []
-        if r.get("horizon") == HORIZON and r.get("median_s") and not r.get("skipped")
-    ]
-    d = res.get("decentralized") or {}
-    dec = [
-        (r["agents"], r["median_s"])
-        for r in d.get("scaling") or []
-        if r.get("horizon") == HORIZON and r.get("median_s") and not r.get("skipped")
-    ]
-    return cen, dec
+def _horizon(res: dict[str, Any]) -> int:
+    """The horizon of the decentralized rows (:data:`HORIZON` without them)."""
+    rows = (res.get("decentralized") or {}).get("scaling") or []
+    return int(rows[0]["horizon"]) if rows else HORIZON
+
+
+def _step_points(res: dict[str, Any], h: int) -> tuple[list, list]:
+    def points(rows: list[dict]) -> list:
+        return [
+            (r["agents"], r["median_s"])
+            for r in rows
+            if r.get("horizon") == h and r.get("median_s") and not r.get("skipped")
+        ]
+
+    return points(res.get("scaling") or []), points(
+        (res.get("decentralized") or {}).get("scaling") or []
+    )
 
 
 def _fit_text(fit: dict[str, float] | None) -> str:
     return "-" if fit is None else f"N^{fit['exponent']:.2f} ({fit['points']} sizes)"
 
 
-def _draw(cen: list, dec: list, fits: dict[str, dict | None], rows: list[dict]):
+def _draw(cen: list, dec: list, fits: dict[str, dict | None], rows: list[dict], h: int):
     """Left: step time against N; right (with convergence rows): steps to 1e-6 against N."""
 
     def draw(fig) -> None:
@@ -95,7 +100,7 @@ def _draw(cen: list, dec: list, fits: dict[str, dict | None], rows: list[dict]):
                 )
         ax.axhline(1.0, color="r", lw=0.6, ls=":", label="1 s")
         ax.set_xlabel("agents N", fontsize=8)
-        ax.set_ylabel(f"s per step (median), H = {HORIZON}", fontsize=8)
+        ax.set_ylabel(f"s per step (median), H = {h}", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=6)
@@ -170,12 +175,14 @@ def _convergence_table(rows: list[dict]) -> Table:
     )
 
 
-def _findings(d: dict[str, Any], fits: dict[str, dict | None], rows: list[dict]) -> list[str]:
+def _findings(
+    d: dict[str, Any], fits: dict[str, dict | None], rows: list[dict], h: int
+) -> list[str]:
     out = []
     fc, fd = fits["central"], fits["decentralized"]
     if fc is not None and fd is not None:
         out.append(
-            f"At H = {HORIZON} the centralized step time grew like N^{fc['exponent']:.2f} and "
+            f"At H = {h} the centralized step time grew like N^{fc['exponent']:.2f} and "
             f"the decentralized team step like N^{fd['exponent']:.2f} (fitted over the "
             "measured sizes)."
         )
@@ -198,15 +205,16 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
     """The scale section: step time and steps to 1e-6 against N, centralized and decentralized."""
     res, source = load_or_run(cfg, out_dir)
     d = res.get("decentralized") or {}
-    cen, dec = _step_points(res)
+    h = _horizon(res)
+    cen, dec = _step_points(res, h)
     fits = {"central": power_fit(cen), "decentralized": power_fit(dec)}
     rows = d.get("convergence") or []
-    c = SectionContent(template="scale", findings=_findings(d, fits, rows))
+    c = SectionContent(template="scale", findings=_findings(d, fits, rows, h))
     load = (res.get("machine_before") or {}).get("loadavg") or []
     c.data = {
         "source": source,
         "load": ", ".join(f"{x:.2f}" for x in load) or "-",
-        "horizon": HORIZON,
+        "horizon": h,
         "measured": bool(d),
         "central_fit": _fit_text(fits["central"]),
         "decentralized_fit": _fit_text(fits["decentralized"]),
@@ -219,8 +227,8 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         c.add_figure(
             FigureSpec(
                 "scale_steps",
-                _draw(cen, dec, fits, rows),
-                f"Left: median wall time per step against N at H = {HORIZON} on log axes, each "
+                _draw(cen, dec, fits, rows, h),
+                f"Left: median wall time per step against N at H = {h} on log axes, each "
                 "with its least-squares power law; the centralized step solves the whole team's "
                 "program, the decentralized one every agent's programs over its coordination "
                 "rounds, in one process."
