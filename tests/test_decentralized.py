@@ -190,12 +190,11 @@ def test_jacobi_rounds_descend_on_the_centralized_program(step7):
 def test_rounds_approach_the_centralized_plan(coordination):
     """As the sweeps grow the team plan approaches the centralized optimum of the same step.
     Reached on paper_rigid(0) after 3 steps, H = 3, agents and reference solved to 1e-10,
-    separation radius 0 (the rows only keep pairs from swapping sides, none binds), ConvexMPC's
-    default model (alignment margin 0.05, growing trust): after 32 sweeps the objective gap
-    fell from 1.9 to 3.6e-6 (Jacobi) and from 2.7e-2 to 3.1e-5 (Gauss-Seidel), the first inputs
-    to within 5.2e-3 / 1.5e-2 of the centralized ones. (With the paper's alignment, margin 1,
-    the gaps were 6e-8 / 3e-7: the margin removes curvature the block iterations used.) With a
-    binding separation row the sweeps can stall short of it (``docs/formulation.md`` 14.4)."""
+    separation radius 0 (the rows only keep pairs from swapping sides, none binds), alignment
+    margin 0.05: after 32 sweeps the objective gap fell from 2.1 to 1.4e-7 (Jacobi) and from
+    3.0e-2 to 1.1e-6 (Gauss-Seidel), the first inputs to within 1.7e-3 / 2.0e-3 of the
+    centralized ones (with trust growth 1: 3.6e-6 / 3.1e-5 and 5.2e-3 / 1.5e-2). With a binding
+    separation row the sweeps can stall short of it (``docs/formulation.md`` 14.4)."""
     sc = S.paper_rigid(0)
     tight = {k: TIGHT[k] for k in ("tol_gap_abs", "tol_gap_rel", "tol_feas")}
     kw = dict(horizon=3, sweeps=1, coordination=coordination, safety=0.0, solver_options=tight)
@@ -213,8 +212,8 @@ def test_rounds_approach_the_centralized_plan(coordination):
             du.append(max(np.abs(it["v"][0] - att.plan.v[0]).max(),
                           np.abs(it["omega"][0] - att.plan.omega[0]).max()))  # fmt: skip
     c.end()
-    assert gaps[-1] < 1e-4 and du[-1] < 3e-2, (gaps, du)
-    assert gaps[-1] < 3e-3 * gaps[0] and du[-1] < 0.1 * du[0], (gaps, du)
+    assert gaps[-1] < 1e-5 and du[-1] < 5e-3, (gaps, du)
+    assert gaps[-1] < 1e-4 * gaps[0] and du[-1] < 0.1 * du[0], (gaps, du)
     assert gaps[2] < gaps[1] < gaps[0], gaps
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from trajopt.controllers.convex.model import BEARING_MODELS, SEPARATION_PENALTY, cos_floor
-from trajopt.controllers.convex.mpc import ALIGNMENT_MARGIN, TRUST_GROWTH
+from trajopt.controllers.convex.mpc import ALIGNMENT_MARGIN
 from trajopt.controllers.decentralized.group import AgentGroup, TeamSpec
 from trajopt.controllers.decentralized.program import Limits
 from trajopt.controllers.decentralized.solvers import agent_solver_names
@@ -127,9 +127,12 @@ class DecentralizedMPC:
         current edge, or its distance to the nearest agent if that is shorter, of the nominal,
         per coordinate; stage k within ``1 + trust_growth (k - 1)`` times that.
     alignment_margin, trust_growth : float
-        ConvexMPC's (same defaults): the coupled bearing model's alignment margin
-        (:func:`~trajopt.controllers.convex.model.bearing_model_data`) and the growth of the
-        trust radius along the horizon.
+        As ConvexMPC's: the coupled bearing model's alignment margin
+        (:func:`~trajopt.controllers.convex.model.bearing_model_data`; the same default) and the
+        growth of the trust radius along the horizon (default 0, ConvexMPC's
+        :data:`~trajopt.controllers.convex.mpc.TRUST_GROWTH` is 1: wider late-stage boxes make
+        many more pairs able to bind, and the colour rounds of a step grew from 14 to 250 on
+        300 agents at H = 10, ``docs/performance.md``).
     safety : float
         The transit fraction of the separation rule of (H)
         (:class:`~trajopt.controllers.horizon.SeparationRule`, as ConvexMPC): a pair keeps
@@ -198,7 +201,7 @@ class DecentralizedMPC:
         client: Any = None,
         solver_options: dict[str, Any] | None = None,
         alignment_margin: float = ALIGNMENT_MARGIN,
-        trust_growth: float = TRUST_GROWTH,
+        trust_growth: float = 0.0,
     ) -> None:
         self.horizon = check_horizon(horizon)
         for key, val, hi in (("alignment_margin", alignment_margin, 1.0),
