@@ -1585,7 +1585,7 @@ def test_fuzz_make_controller(name, horizon):
         return
     assert c.name == name and hasattr(c, "reset") and hasattr(c, "step")
     if horizon is not None:
-        assert name in ("mpc", "ipopt") and c.horizon == horizon
+        assert name in ("mpc", "ipopt", "dmpc") and c.horizon == horizon
 
 
 _LIE_FUNCS = {

@@ -45,7 +45,16 @@ PAPER_HEADINGS = (
     "4. Formation control",
     "5. Errata",
 )
-COMPARISON_HEADINGS = ("1. MPC horizon study", "2. Monte Carlo", "3. Performance")
+COMPARISON_HEADINGS = (
+    "1. MPC horizon study",
+    "2. Monte Carlo",
+    "3. Performance",
+    "4. Plan quality",
+    "5. Time to formation",
+    "6. Monte Carlo with 7 agents",
+    "7. Trap search",
+    "8. Scale",
+)
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

@@ -26,6 +26,8 @@ parts, all in one process, BLAS pinned to one thread (the command re-runs itself
   case's KKT pattern (``scaling_work_fit``). Cases are run by increasing N H; a case whose time,
   predicted from the fit so far, exceeds the budget is recorded as skipped with its prediction,
   never silently dropped.
+* ``decentralized``: :func:`trajopt.bench_decentralized.bench_decentralized` at the same level
+  (DecentralizedMPC's agent solve and team steps, N up to 300 (quick) or 1000 (full)).
 
 Timings depend on the machine and its load: :func:`machine_info` (CPU count, ``os.getloadavg``
 before and after) is stored with every result. The performance section of ``comparison.pdf``
@@ -35,6 +37,7 @@ before and after) is stored with every result. The performance section of ``comp
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import platform
@@ -521,6 +524,8 @@ class BenchConfig:
     scaling_steps: int
     case_budget_s: float
     total_budget_s: float
+    #: Level of :func:`trajopt.bench_decentralized.bench_decentralized` (None: not run).
+    decentralized: str | None = None
 
     @classmethod
     def make(cls, level: str) -> BenchConfig:
@@ -563,7 +568,7 @@ class BenchConfig:
             },
         }
         if level in sizes:
-            return cls(level=level, **sizes[level])
+            return cls(level=level, decentralized=level, **sizes[level])
         raise InputError(f"unknown benchmark level {level!r} (full, quick, report)")
 
 
@@ -576,9 +581,22 @@ def run(
     """Run the benchmark at ``level`` (see :class:`BenchConfig`) and return the JSON-able result.
 
     ``mpc=False`` skips the MPC-step comparison (``mpc_step`` is then None), ``ipopt=False`` its
-    IPOPT part.
+    IPOPT part. A configuration is measured once per process: later calls return copies (the
+    report's sections that show the benchmark share one run).
     """
     cfg = BenchConfig.make(level)
+    key = (cfg, bool(mpc), bool(ipopt), _code())
+    if key not in _RUNS:
+        _RUNS[key] = _run(cfg, progress, mpc, ipopt)
+    return copy.deepcopy(_RUNS[key])
+
+
+#: Results of :func:`run` in this process, by configuration and code.
+_RUNS: dict[tuple, dict[str, Any]] = {}
+
+
+def _run(cfg: BenchConfig, progress: Callable | None, mpc: bool, ipopt: bool) -> dict[str, Any]:
+    level = cfg.level
     say = progress or (lambda s: None)
     started = time.perf_counter()
     out: dict[str, Any] = {
@@ -616,6 +634,13 @@ def run(
     out["n1000_h10_s"] = None if n1000 is None else n1000.get("median_s")
     if n1000 is not None and n1000.get("skipped"):
         out["n1000_h10_predicted_s"] = n1000["predicted_s"]
+    out["decentralized"] = None
+    if cfg.decentralized is not None:
+        from trajopt.bench_decentralized import bench_decentralized
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out["decentralized"] = bench_decentralized(cfg.decentralized, progress=progress)
     out["machine_after"] = machine_info()
     out["seconds"] = time.perf_counter() - started
     return out
@@ -731,6 +756,10 @@ def format_table(res: dict[str, Any]) -> str:
         )
         + f" per step (target <= {format_seconds(TARGETS['n1000_h10_s'])})"
     )
+    if res.get("decentralized"):
+        from trajopt.bench_decentralized import format_lines
+
+        lines += ["", *format_lines(res["decentralized"])]
     lines.append(f"\n(total {res['seconds']:.0f} s)")
     return "\n".join(lines)
 

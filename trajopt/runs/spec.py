@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 #: Controllers that take a horizon.
-HORIZON_CONTROLLERS = ("mpc", "ipopt")
+HORIZON_CONTROLLERS = ("mpc", "ipopt", "dmpc")
 _SAFE = re.compile(r"^[A-Za-z0-9._-]+$")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 

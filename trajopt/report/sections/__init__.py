@@ -7,7 +7,7 @@ is one entry: ``study_section(title, "<function of trajopt.studies>")``.
 """
 
 from trajopt.report.content import Section
-from trajopt.report.sections import errata, formation, lemma1, lift, performance, rigidity
+from trajopt.report.sections import errata, formation, lemma1, lift, performance, rigidity, scale
 from trajopt.report.sections.study import study_section
 
 __all__ = ["COMPARISON_SECTIONS", "PAPER_SECTIONS"]
@@ -29,4 +29,5 @@ COMPARISON_SECTIONS: list[Section] = [
     study_section("Time to formation", "time_to_formation", "time-to-formation"),
     study_section("Monte Carlo with 7 agents", "monte_carlo_7_report", "monte-carlo-7"),
     study_section("Trap search", "trap_search_report", "trap-search"),
+    Section("Scale", scale.section, "scale"),
 ]

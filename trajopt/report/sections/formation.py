@@ -21,6 +21,7 @@ import numpy as np
 from trajopt.report.config import ReportConfig
 from trajopt.report.content import SectionContent
 from trajopt.report.sections.rigidity import quiet_scenarios
+from trajopt.runs import HORIZON_CONTROLLERS
 from trajopt.studies.result import FigureSpec
 from trajopt.tables import Table
 
@@ -68,7 +69,9 @@ def run_controllers(scenario: Any, cfg: ReportConfig) -> list[Run]:
     from trajopt.simulate import simulate
 
     runs: list[Run] = []
-    todo = [(name, cfg.horizon if name in ("mpc", "ipopt") else None) for name in cfg.controllers]
+    todo = [
+        (name, cfg.horizon if name in HORIZON_CONTROLLERS else None) for name in cfg.controllers
+    ]
     if "greedy" in cfg.controllers and "mpc" in cfg.controllers and cfg.horizon != 1:
         # the paper's law beside our coupled one-step model: two different laws at H = 1
         todo.insert(cfg.controllers.index("greedy") + 1, ("mpc", 1))
