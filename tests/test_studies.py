@@ -495,6 +495,10 @@ PINNED_HORIZON = {  # (controller, H): values
     ),
 }
 PINNED_MONTE_CARLO = {  # (class, method): outcome, values
+    ("near-collinear", "dmpc"): (
+        "converged", 48, "converged", 48,
+        8.963685361466602e-07, 5.188517228851832, 0.08926920558106041,
+    ),
     ("near-collinear", "gradient"): (
         "stalled", 50, "steps", None,
         0.22622544823215246, 6.919621847563876, 0.09832459352267342,
@@ -514,6 +518,10 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ("near-collinear", "mpc"): (
         "converged", 48, "converged", 48,
         8.050045776089365e-07, 5.191066868535668, 0.08878610053774592,
+    ),
+    ("near-pi", "dmpc"): (
+        "slow", 50, "steps", None,
+        5.734687041058295e-06, 9.892748206418009, 0.12919095154625232,
     ),
     ("near-pi", "gradient"): (
         "slow", 50, "steps", None,
@@ -535,6 +543,10 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         "slow", 50, "steps", None,
         5.953794588864254e-06, 9.8875985639603, 0.12924323660682657,
     ),
+    ("near-pi-collinear", "dmpc"): (
+        "converged", 43, "converged", 43,
+        8.868344716221686e-07, 5.669621395616249, 0.09304696898951836,
+    ),
     ("near-pi-collinear", "gradient"): (
         "slow", 50, "steps", None,
         0.0025748488003330097, 6.64457466910619, 0.06391838292762438,
@@ -554,6 +566,10 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ("near-pi-collinear", "mpc"): (
         "converged", 47, "converged", 47,
         8.862202699602947e-07, 5.4678003265071755, 0.09484776919770681,
+    ),
+    ("random", "dmpc"): (
+        "converged", 50, "steps", 50,
+        7.95576327156586e-07, 10.443573208496495, 0.16079350590796967,
     ),
     ("random", "gradient"): (
         "slow", 50, "steps", None,

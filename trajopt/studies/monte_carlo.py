@@ -90,12 +90,15 @@ class MonteCarloSettings:
         return f"ipopt-ms{self.starts}"
 
     def methods(self) -> list[Method]:
+        """The compared methods; ``mpc H=1`` only where the design's horizon is longer."""
+        one_step = [Method("mpc H=1", "mpc", 1)] if self.horizon != 1 else []
         return [
             Method("mpc", "mpc", self.horizon),
             Method("ipopt", "ipopt", self.horizon),
             Method(self.multistart, "ipopt", self.horizon, (("starts", self.starts),)),
             Method("greedy", "greedy"),
-            Method("mpc H=1", "mpc", 1),
+            *one_step,
+            Method("dmpc", "dmpc", self.horizon),
             Method("gradient", "gradient"),
         ]
 
@@ -312,7 +315,8 @@ def _design_text(settings: MonteCarloSettings, n_runs: int) -> str:
         f"IpoptMPC(H = {settings.horizon}); {settings.multistart} = the same with "
         f"{settings.starts} starts per step; greedy = GreedyRelaxation, the paper's law "
         "(eq. (19)); "
-        "mpc H=1 = ConvexMPC(H = 1), our coupled one-step model; gradient = "
+        "mpc H=1 = ConvexMPC(H = 1), our coupled one-step model; "
+        f"dmpc = DecentralizedMPC(H = {settings.horizon}); gradient = "
         f"BearingGradient. {n_runs} runs of at most {settings.steps} steps, each stopped below "
         f"{tol_text(SUCCESS_TOL)}."
     )
@@ -365,6 +369,7 @@ def monte_carlo(cfg: Any, out_dir: str | Path | None = None, **overrides: Any) -
         ("mpc", settings.multistart),
         ("greedy", "ipopt"),
         ("greedy", "mpc H=1"),
+        ("dmpc", "mpc"),
     ]
     found = [disagreements(by_ic, a, b) for a, b in compared if a in labels and b in labels]
     listed = sorted({k for d in found for k in (*d.a_only, *d.b_only)})
