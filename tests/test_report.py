@@ -49,11 +49,12 @@ COMPARISON_HEADINGS = (
     "1. MPC horizon study",
     "2. Monte Carlo",
     "3. Performance",
-    "4. Plan quality",
-    "5. Time to formation",
-    "6. Monte Carlo with 7 agents",
-    "7. Trap search",
-    "8. Scale",
+    "4. Second-order exp-map model",
+    "5. Plan quality",
+    "6. Time to formation",
+    "7. Monte Carlo with 7 agents",
+    "8. Trap search",
+    "9. Scale",
 )
 
 

@@ -442,6 +442,7 @@ def test_every_registered_study_keeps_its_runs_under_its_name(tmp_path):
         "time-to-formation": {"horizons": (1,), "trust_radii": (), "tradeoff_horizon": 1,
                               "steps": 2},
         "monte-carlo-7": {"n": 4, "targets": 1, "horizons": (1,), "steps": 2},
+        "second-order": {"horizons": (1,), "scenarios": (("random-rigid-4", 0),), "steps": 2},
         "trap-search": {"n": 4, "families": ("flip-z",), "per_family": 1, "hunts": (),
                         "steps": 2, "confirm_steps": 3},
     }  # fmt: skip

@@ -75,9 +75,11 @@ from trajopt.studies.outcomes import (
 from trajopt.studies.plan_quality import PlanQualitySettings, plan_quality
 from trajopt.studies.registry import STUDIES
 from trajopt.studies.result import FigureSpec, StudyResult
+from trajopt.studies.second_order import second_order_study
 from trajopt.studies.traps import TRAP_FAMILIES, TrapSettings, trap_search, trap_search_report
 
 __all__ = [
+    "second_order_study",
     "COARSE_TOL",
     "COLLINEAR_JITTER",
     "COLLINEAR_LENGTH",

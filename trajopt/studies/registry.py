@@ -65,6 +65,11 @@ STUDIES: dict[str, StudyEntry] = {
             "steps and controller time to bearing error 1e-3 and 1e-6 per method and horizon",
         ),
         StudyEntry(
+            "second-order",
+            "trajopt.studies.second_order:second_order_study",
+            "ConvexMPC's first- against second-order exp-map model: tightness, steps, step time",
+        ),
+        StudyEntry(
             "monte-carlo-7",
             "trajopt.studies.monte_carlo_7:monte_carlo_7",
             "ConvexMPC against IPOPT (and dmpc) on 50 random 7-agent targets (long: stored)",

@@ -25,6 +25,7 @@ COMPARISON_SECTIONS: list[Section] = [
     study_section("MPC horizon study", "horizon_study", "horizon"),
     study_section("Monte Carlo: convex MPC against IPOPT", "monte_carlo", "monte-carlo"),
     Section("Performance", performance.section, "performance"),
+    study_section("Second-order exp-map model", "second_order_study", "second-order"),
     study_section("Plan quality", "plan_quality", "plan-quality"),
     study_section("Time to formation", "time_to_formation", "time-to-formation"),
     study_section("Monte Carlo with 7 agents", "monte_carlo_7_report", "monte-carlo-7"),
