@@ -297,3 +297,4 @@ def test_a_failed_later_scp_program_keeps_the_last_solved_one():
     assert info["objective"] == pytest.approx(info_ref["objective"], abs=1e-9)
     assert info["rounding_gap"] == pytest.approx(info_ref["rounding_gap"], abs=1e-9)
     assert fills[-1] is fills[0]  # the solved program's data is restored
+    assert info["scp_failed_status"] and "scp_failed_status" not in info_ref  # and recorded

@@ -162,3 +162,22 @@ def test_compare_prints_the_studys_times_to_formation(tmp_path, capsys):
         median_step_s=float(row["median_step_s"]),
     )
     assert float(mpc[6]) == pytest.approx(time_to(rec, 1e-3), rel=5e-3)  # printed to 3 digits
+
+
+def test_a_failed_solve_is_never_a_methods_plan():
+    """Regression: a plan whose solve failed (here ConvexMPC's ``solver_error`` with a lower
+    objective than any real plan) is counted as failed, not as feasible or best, and the excess
+    of the others is measured from the best usable plan."""
+    from trajopt.studies.plan_quality import PLAN_QUALITY_COLUMNS, _rows
+
+    def plan(obj, status="optimal"):
+        return {"objective": obj, "violation": 0.0, "status": status, "seconds": 0.01}
+
+    states = [("s", 3, 4, 1.0, {"hold still": plan(3.0), "mpc": plan(2.0, "solver_error"),
+                                "ipopt": plan(2.5)})]  # fmt: skip
+    rows = {r[1]: dict(zip(PLAN_QUALITY_COLUMNS, r, strict=True))
+            for r in _rows(states, ["hold still", "mpc", "ipopt"], [3])}  # fmt: skip
+    assert rows["mpc"]["failed solves"] == 1 and rows["mpc"]["feasible"] == "0/1"
+    assert rows["mpc"]["best found"] == "0/1" and rows["mpc"]["median excess [%]"] is None
+    assert rows["ipopt"]["best found"] == "1/1" and rows["ipopt"]["median excess [%]"] == 0.0
+    assert rows["hold still"]["median excess [%]"] == pytest.approx(20.0)

@@ -327,7 +327,7 @@ def formation_time_findings(
         out.append(f"Not every start reached 1e-6 within {settings.steps} steps for {shown}.")
     h = settings.tradeoff_horizon
     ip = next((s for s in stats if s[0] == method_label("ipopt", h)), None)
-    tuned = [s for s in stats if s[0].startswith(f"mpc H={h}")]
+    tuned = [s for s in stats if s[0] == f"mpc H={h}" or s[0].startswith(f"mpc H={h} ")]
     if ip is not None and ip[3] is not None and len(tuned) > 1:
         faster = [s for s in tuned if s[3] is not None and s[3] < ip[3]]
         base = next(s for s in tuned if s[0] == method_label("mpc", h))

@@ -23,6 +23,7 @@ __all__ = [
     "OUTCOMES",
     "STALL_DECREASE",
     "STALL_WINDOW",
+    "TRAP_OUTCOMES",
     "SUCCESS_TOL",
     "Disagreement",
     "count_outcomes",
@@ -30,6 +31,7 @@ __all__ = [
     "failure_upper_bound",
     "outcome",
     "succeeded",
+    "trap_outcome",
     "window_decrease",
 ]
 
@@ -40,6 +42,9 @@ COARSE_TOL = 1e-3
 #: Stall test: steps looked back over, and the largest relative decrease of phi over them.
 STALL_WINDOW = 25
 STALL_DECREASE = 0.01
+#: Outcomes of a failing run, at the trap search's longer budget, that make a trap
+#: (:func:`trap_outcome`); a run still decreasing there (``slow``) is not one.
+TRAP_OUTCOMES = ("stalled", "solver failures", "collision")
 #: Outcomes of :func:`outcome`, in table order.
 OUTCOMES = ("converged", "stalled", "slow", "solver failures", "collision", "error")
 
@@ -152,3 +157,23 @@ def count_outcomes(records: Iterable[RunRecord]) -> dict[str, int]:
     for r in records:
         counts[outcome(r)] += 1
     return {k: v for k, v in counts.items() if v}
+
+
+def trap_outcome(record: RunRecord) -> str:
+    """:func:`outcome` for the trap search: a run still decreasing at the end of its budget is
+    ``slow`` whatever its solves' statuses (one ``optimal_inaccurate`` step in a converging run
+    is not a trap); ``solver failures`` only when the loop also stopped making progress.
+
+    >>> from trajopt.runs import RunSpec
+    >>> spec = RunSpec(scenario="paper", controller="ipopt", horizon=3, code="")
+    >>> err = tuple(0.97 ** k for k in range(401))  # still falling 3% a step
+    >>> run = RunRecord(spec=spec, status="ok", steps_run=400, final_error=err[-1],
+    ...                 status_counts={"optimal": 399, "optimal_inaccurate": 1},
+    ...                 error_series=err)
+    >>> outcome(run), trap_outcome(run)
+    ('solver failures', 'slow')
+    """
+    out = outcome(record)
+    if out == "solver failures" and window_decrease(record) >= STALL_DECREASE:
+        return "slow"
+    return out

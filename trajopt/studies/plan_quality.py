@@ -48,6 +48,9 @@ __all__ = [
 FEASIBILITY_TOL = 1e-6
 #: A plan "found the best" when its objective is within this relative distance of the best.
 BEST_RTOL = 1e-6
+#: Statuses of a usable plan (a converged solve, if less tightly); a plan with any other status
+#: (a failed solve, a fallback) is counted as failed and left out of feasible, best and excess.
+USABLE_STATUSES = ("optimal", "optimal_inaccurate", "Solved_To_Acceptable_Level")
 #: ConvexMPC's SCP iterations for "to convergence" (its own tolerance stops it earlier).
 SCP_ITERATIONS = 30
 
@@ -168,7 +171,8 @@ def _plan(method: str, scenario, horizon: int, starts: int, P, R) -> dict[str, A
             statuses.append(str(info.get("status")))
             p, r = plant_step(p, r, v, w, scenario.step)
         seconds = time.perf_counter() - t0
-        bad = [s for s in statuses if s != "optimal"]
+        bad = [s for s in statuses if s not in USABLE_STATUSES]  # the worst word first
+        bad = bad or [s for s in statuses if s != "optimal"]
         return {"v": np.array(vs), "omega": np.array(ws), "status": bad[0] if bad else "optimal",
                 "seconds": seconds, "scp_iterations": None}  # fmt: skip
     _, _, info = ctrl.step(State(0, P.copy(), R.copy()))
@@ -236,6 +240,7 @@ PLAN_QUALITY_COLUMNS = (
     "H",
     "method",
     "states",
+    "failed solves",
     "feasible",
     "best found",
     "median excess [%]",
@@ -260,13 +265,22 @@ STATE_COLUMNS = (
 )
 
 
+def _failed(p: dict[str, Any]) -> bool:
+    return p["status"] not in USABLE_STATUSES
+
+
+def _feasible(p: dict[str, Any]) -> bool:
+    """A usable plan within :data:`FEASIBILITY_TOL` of every row of (H)."""
+    return not _failed(p) and p["violation"] <= FEASIBILITY_TOL
+
+
 def _best(plans: dict[str, dict[str, Any]]) -> float | None:
-    ok = [p["objective"] for p in plans.values() if p["violation"] <= FEASIBILITY_TOL]
+    ok = [p["objective"] for p in plans.values() if _feasible(p)]
     return min(ok) if ok else None
 
 
 def _excess(p: dict[str, Any], best: float | None) -> float | None:
-    if best is None or p["violation"] > FEASIBILITY_TOL:
+    if best is None or not _feasible(p):
         return None
     return 100.0 * (p["objective"] / best - 1.0) if best > 0 else 0.0
 
@@ -280,13 +294,15 @@ def _rows(states: Sequence[State_], methods: Sequence[str], horizons) -> list[li
             if not ps:
                 continue
             exc = [_excess(p, b) for p, b, _ in ps]
-            feas = [p for p, _, _ in ps if p["violation"] <= FEASIBILITY_TOL]
+            feas = [p for p, _, _ in ps if _feasible(p)]
+            failed = sum(_failed(p) for p, _, _ in ps)
             found = [e for e in exc if e is not None and e <= 100 * BEST_RTOL]
             rows.append(
                 [
                     h,
                     m,
                     len(ps),
+                    failed,
                     f"{len(feas)}/{len(ps)}",
                     f"{len(found)}/{len(ps)}",
                     median(exc),

@@ -10,7 +10,7 @@ import numpy as np
 
 from trajopt.runs import RunRecord
 from trajopt.studies.common import color_of, median, table
-from trajopt.studies.outcomes import SUCCESS_TOL, outcome, succeeded
+from trajopt.studies.outcomes import SUCCESS_TOL, TRAP_OUTCOMES, outcome, succeeded, trap_outcome
 from trajopt.studies.result import FigureSpec, StudyResult
 from trajopt.studies.stored import Archive
 
@@ -74,6 +74,16 @@ def present_trap_search(archive: Archive) -> StudyResult:
     for role, r in archive.runs:
         nm, lab, conf = _split(role)
         (confirm if conf else runs)[(nm, lab)] = r
+    # judged again from the stored long runs, so an archive of older code follows today's rule
+    judged = []
+    for t in traps:
+        long = confirm.get((t["candidate"], t["fails"]))
+        if long is not None:
+            if trap_outcome(long) not in TRAP_OUTCOMES:
+                continue
+            t = {**t, "outcome": trap_outcome(long)}
+        judged.append(t)
+    traps = judged
     sources = list(dict.fromkeys(c["family"] if c["phase"] == "structured" else c["phase"]
                                  for c in cands.values()))  # fmt: skip
 
@@ -93,7 +103,8 @@ def present_trap_search(archive: Archive) -> StudyResult:
         )
         rows.append([
             src, len(names), _count(ri), _count(rm), i_only, m_only,
-            sum(r.ok and outcome(r) == "slow" for (nm, _), r in confirm.items() if nm in names),
+            sum(r.ok and trap_outcome(r) == "slow"
+                for (nm, _), r in confirm.items() if nm in names),
             sum(t["candidate"] in names for t in traps),
             median(r.steps_to_1e_6 for r in ri if r is not None and succeeded(r)),
             median(r.steps_to_1e_6 for r in rm if r is not None and succeeded(r)),
@@ -156,7 +167,7 @@ def present_trap_search(archive: Archive) -> StudyResult:
                 size=(6.5, 3.0),
             )
         )
-    slow = sum(r.ok and outcome(r) == "slow" for r in confirm.values())
+    slow = sum(r.ok and trap_outcome(r) == "slow" for r in confirm.values())
     fails_i = [t for t in traps if t["fails"] == ipopt]
     fails_m = [t for t in traps if t["fails"] == mpc]
     findings = [

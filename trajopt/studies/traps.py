@@ -44,7 +44,12 @@ from trajopt.runs import RunRecord, RunSpec, RunStore, run_specs
 from trajopt.runs.initial import NEAR_PI_DELTA, near_collinear_positions, random_axes
 from trajopt.studies.common import Method, method_label, tol_text
 from trajopt.studies.config import jobs_of, scheduler_of, study_dir
-from trajopt.studies.outcomes import SUCCESS_TOL, outcome, succeeded
+from trajopt.studies.outcomes import (
+    SUCCESS_TOL,
+    TRAP_OUTCOMES,
+    succeeded,
+    trap_outcome,
+)
 from trajopt.studies.result import StudyResult
 from trajopt.studies.stored import Archive, mode_name, stored_or_quick
 
@@ -71,9 +76,6 @@ TRAP_FAMILIES = (
     "swapped",
     "team-turned",
 )
-#: Outcomes of a failing run, at the longer budget, that make a trap; a run still decreasing
-#: there (``slow``) is not one.
-TRAP_OUTCOMES = ("stalled", "solver failures", "collision")
 #: Standard deviation of the position noise of the structured families (breaks their symmetry).
 FAMILY_NOISE = 0.05
 #: Parameters of the searched family beyond one turn angle per agent (:func:`decode`).
@@ -452,10 +454,10 @@ def _confirm(search: _Search) -> list[dict[str, Any]]:
     traps = []
     for nm, fail, ok in disputes:
         long = search.confirm[(nm, fail)]
-        if succeeded(long) is False and outcome(long) in TRAP_OUTCOMES:
+        if succeeded(long) is False and trap_outcome(long) in TRAP_OUTCOMES:
             good = search.records[(nm, ok)]
             traps.append({"candidate": nm, "fails": fail, "succeeds": ok,
-                          "outcome": outcome(long), "final_error": long.final_error,
+                          "outcome": trap_outcome(long), "final_error": long.final_error,
                           "steps": long.steps_run, "other_steps_to_1e_6": good.steps_to_1e_6,
                           **search.candidates[nm]})  # fmt: skip
     return traps

@@ -178,8 +178,10 @@ class ConvexMPC:
     also ``objective``, the tightness measures (:func:`~.model.tightness`),
     ``separation_slack`` (the largest first-stage slack of the separation rows: the plant's next
     state keeps every guarded pair at least its radius minus this apart), ``scp_iterations`` (the
-    convex programs solved) and ``scp_change`` (the last one's largest input change against its
-    nominal); with ``attitude_model="second_order"`` also ``expmap_gap``
+    convex programs solved), ``scp_change`` (the last one's largest input change against its
+    nominal) and, when a re-linearised program failed and the last solved one was kept,
+    ``scp_failed_status`` (the failed program's last status word); with
+    ``attitude_model="second_order"`` also ``expmap_gap``
     (:func:`~.model.expmap_gap`: ``max eps^2 tr(W - omega omega^T)``, the relaxation gap of the
     Schur LMI, 0 when ``W = omega omega^T``). With ``scp_iterations > 1``, ``iterations`` and
     ``solver_time`` are summed over them; the other solve keys are the last program's.
@@ -435,6 +437,7 @@ class ConvexMPC:
         shifted_v, shifted_w = vbar, wbar
         found: tuple[Attempt, dict[str, Any], StepData] | None = None
         iterations, solver_time, change = 0, 0.0, float("inf")
+        later_failure = None
         for it in range(self.scp_iterations):
             if it > 0:  # re-linearise about the last plan (unshifted), rolled out exactly
                 assert found is not None and found[0].plan is not None
@@ -449,8 +452,9 @@ class ConvexMPC:
             if used is None or used.plan is None:
                 if found is None:
                     found_info = info_it
-                else:  # keep the last solved program, whose plan is used
+                else:  # keep the last solved program, whose plan is used; say so in info
                     prog.fill(found[2])
+                    later_failure = info_it["attempt_statuses"][-1]
                 break
             change = float(
                 max(np.abs(used.plan.v - vbar).max(), np.abs(used.plan.omega - wbar).max())
@@ -471,6 +475,8 @@ class ConvexMPC:
         info["wall_time"] = time.perf_counter() - t0
         info["scp_iterations"] = it + 1
         info["scp_change"] = change
+        if later_failure is not None:
+            info["scp_failed_status"] = later_failure
         if self.scp_iterations > 1:
             info["iterations"], info["solver_time"] = iterations, solver_time
         info["status"] = used.status
