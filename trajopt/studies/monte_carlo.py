@@ -64,7 +64,7 @@ class MonteCarloSettings:
 
     n: int = 5
     targets: int = 2
-    per_class: int = 40
+    per_class: int = 25
     horizon: int = 2
     starts: int = 3
     steps: int = 200
