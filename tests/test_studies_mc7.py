@@ -12,10 +12,16 @@ import pytest
 from trajopt.runs import RunRecord
 from trajopt.simulate import Trajectory
 from trajopt.studies import StudyConfig, monte_carlo_7
-from trajopt.studies.monte_carlo_7 import closest_approach, present_monte_carlo_7
+from trajopt.studies.monte_carlo_7 import (
+    MonteCarlo7Settings,
+    closest_approach,
+    present_monte_carlo_7,
+)
 from trajopt.studies.stored import Archive, archive_path, stored_or_quick
 
 SMALL = {"n": 4, "targets": 2, "horizons": (2,), "steps": 70}
+#: Methods of the small design (mpc and ipopt, and dmpc where it is registered).
+METHODS = len(MonteCarlo7Settings.make(StudyConfig(quick=True), **SMALL).methods())
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +40,7 @@ def _records(out) -> dict[str, RunRecord]:
 def test_goal_ratios_are_those_of_the_run_files(small):
     out, _, res = small
     recs = _records(out)
-    assert len(recs) == 2 * 2
+    assert len(recs) == 2 * METHODS
     steps = {}
     for r in recs.values():
         cap = SMALL["steps"]
@@ -55,7 +61,7 @@ def test_goal_ratios_are_those_of_the_run_files(small):
 def test_closest_approach_is_the_smallest_pair_distance_over_the_start(small):
     out, _, res = small
     folder = out / "studies" / "monte-carlo-7" / "quick" / "trajectories"
-    path = sorted(folder.glob("*mpc*.npz"))[0]
+    path = sorted(folder.glob("*__mpc__*.npz"))[0]
     tr = Trajectory.load(path)
     P = tr.positions
     n = P.shape[1]
@@ -70,7 +76,7 @@ def test_closest_approach_is_the_smallest_pair_distance_over_the_start(small):
 def test_rerun_resumes_and_the_report_sets_the_archive_as_it_is(small, tmp_path):
     out, cfg, res = small
     again = monte_carlo_7(cfg, out_dir=out, **SMALL)
-    assert again.summary["computed"] == 0 and again.summary["skipped"] == 4
+    assert again.summary["computed"] == 0 and again.summary["skipped"] == 2 * METHODS
     arch = Archive.load(archive_path(out, "monte-carlo-7", quick=True))
     arch.code = "feedfacefeedface"
     dest = archive_path(tmp_path, "monte-carlo-7")
