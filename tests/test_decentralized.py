@@ -27,6 +27,7 @@ from trajopt.controllers.decentralized import (
     unregister_agent_solver,
 )
 from trajopt.controllers.decentralized.program import (
+    NU0,
     least_slacks,
     stage_objective,
     stage_violations,
@@ -544,3 +545,118 @@ def test_ipm_agents_closed_loop_is_the_clarabel_closed_loop():
     assert all(set(i["agent_statuses"]) == {"optimal"} for i in b.info)
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-3)
     np.testing.assert_allclose(b.bearing_error, a.bearing_error, rtol=1e-4, atol=0)
+
+
+# --------------------------------------------------------------------------- retries and status
+def _first_usable_then_failing(words: tuple[str, str], per_solve: int):
+    """A status source whose first of every ``per_solve`` consecutive calls says ``words[0]``
+    (usable) and the others ``words[1]`` (failed): every agent's first attempt is usable and
+    every retry fails."""
+    calls = [0]
+
+    def word(*_a):
+        k = calls[0]
+        calls[0] += 1
+        return words[0] if k % per_solve == 0 else words[1]
+
+    return word, calls
+
+
+def test_clarabel_agents_keep_a_usable_first_attempt_over_failed_retries(step7, monkeypatch):
+    """Every agent's first attempt ends AlmostSolved and its retries MaxIterations: each agent
+    reports optimal_inaccurate with the first attempt's solution (bit for bit the solution of
+    an unpatched solver, which ends at that attempt), and every attempt is recorded."""
+    from trajopt.controllers.convex.mpc import RETRY_SETTINGS
+    from trajopt.controllers.decentralized import solvers as SV
+
+    sc, c, st, _be = step7
+    g = c.groups[0]
+    prog, every = g.program(), np.arange(sc.n)
+    ref = ClarabelAgents().solve(prog, g.owned, every, {})
+    assert ref.status == ["optimal"] * sc.n and (ref.used_attempt == 1).all()
+    tries = 1 + len(RETRY_SETTINGS)
+    fake, calls = _first_usable_then_failing(("AlmostSolved", "MaxIterations"), tries)
+    monkeypatch.setattr(SV, "status_word", fake)
+    out = ClarabelAgents().solve(prog, g.owned, every, {})
+    assert calls[0] == tries * sc.n
+    assert out.status == ["optimal_inaccurate"] * sc.n
+    assert out.solver_word == ["AlmostSolved"] * sc.n
+    assert out.attempt_statuses == [["optimal_inaccurate"] + ["user_limit"] * (tries - 1)] * sc.n
+    assert (out.used_attempt == 1).all() and (out.attempts == tries).all()
+    np.testing.assert_array_equal(out.x, ref.x)
+    np.testing.assert_array_equal(out.u, ref.u)
+
+
+def test_a_usable_first_attempt_is_applied_not_the_shifted_plan(monkeypatch):
+    """The closed loop with every retry failing after a usable first attempt: no agent falls
+    back, the step is optimal_inaccurate and its attempts are counted."""
+    from trajopt.controllers.convex.mpc import RETRY_SETTINGS
+    from trajopt.controllers.decentralized import solvers as SV
+
+    tries = 1 + len(RETRY_SETTINGS)
+    fake, _ = _first_usable_then_failing(("AlmostSolved", "MaxIterations"), tries)
+    monkeypatch.setattr(SV, "status_word", fake)
+    c = DecentralizedMPC(horizon=2, sweeps=1, solver="clarabel", lazy_pairs=False)
+    info = simulate(S.paper_rigid(0), c, steps=1).info[0]
+    solves = sum(info["agent_statuses"].values())
+    assert info["fallback_agents"] == []
+    assert info["status"] == "optimal_inaccurate"
+    assert info["agent_statuses"] == {"optimal_inaccurate": solves}
+    assert info["attempt_statuses"] == {
+        "optimal_inaccurate": solves,
+        "user_limit": (tries - 1) * solves,
+    }
+
+
+def test_ipm_agents_keep_a_usable_first_attempt_over_failed_retries(step7, monkeypatch):
+    """The batched IPM's retries: the first call of a batch ends almost_solved (solution 1.0),
+    the retries max_iterations (solution 2.0); every agent keeps the first solution, and a
+    retry that ends solved replaces it."""
+    import types
+
+    import trajopt.solvers as TS
+    from trajopt.controllers.convex.mpc import RETRY_SETTINGS
+    from trajopt.controllers.decentralized.solvers import IpmAgents
+
+    sc, c, st, _be = step7
+    g = c.groups[0]
+    prog, every = g.program(), np.arange(sc.n)
+    tries = 1 + len(RETRY_SETTINGS)
+
+    def fake_with(words_of_call):
+        calls = [0]
+
+        def solve_ocp(problem, settings, **_kw):
+            k = calls[0]
+            calls[0] += 1
+            b, H = problem.x0.shape[0], problem.A.shape[1]
+            word, value = words_of_call(k)
+            return types.SimpleNamespace(
+                status=(word,) * b,
+                iterations=np.full(b, 10 + k),
+                x=np.full((b, H + 1, problem.x0.shape[1]), value),
+                u=np.full((b, H, problem.B.shape[-1]), value),
+            )
+
+        return solve_ocp
+
+    def inaccurate_then_failed(k):
+        return ("almost_solved", 1.0) if k % tries == 0 else ("max_iterations", 2.0)
+
+    monkeypatch.setattr(TS, "solve_ocp", fake_with(inaccurate_then_failed))
+    out = IpmAgents().solve(prog, g.owned, every, {})
+    assert out.status == ["optimal_inaccurate"] * sc.n
+    assert out.attempt_statuses == [["optimal_inaccurate"] + ["user_limit"] * (tries - 1)] * sc.n
+    assert (out.used_attempt == 1).all()
+    assert np.all(out.x == 1.0)
+    used_u = [out.u[i, :, : NU0 + int(prog.slots[i])] for i in range(sc.n)]
+    assert all(np.all(u == 1.0) for u in used_u)
+
+    def inaccurate_then_solved(k):
+        return ("almost_solved", 1.0) if k % 2 == 0 else ("solved", 3.0)
+
+    monkeypatch.setattr(TS, "solve_ocp", fake_with(inaccurate_then_solved))
+    out = IpmAgents().solve(prog, g.owned, every, {})
+    assert out.status == ["optimal"] * sc.n and (out.used_attempt == 2).all()
+    assert out.attempt_statuses == [["optimal_inaccurate", "optimal"]] * sc.n
+    assert np.all(out.x == 3.0)

@@ -235,6 +235,7 @@ class AgentGroup:
         self._hold(Pn[1:], Rn[1:])
         self._ok = np.zeros(n_o, dtype=bool)
         self._statuses: Counter = Counter()
+        self._attempt_statuses: Counter = Counter()
         self._failed: dict[int, int] = {}
         self._iters: list[int] = []
         self._walls: list[float] = []
@@ -362,6 +363,8 @@ class AgentGroup:
             if s != "optimal":
                 a = int(self.owned[r])
                 self._failed[a] = self._failed.get(a, 0) + 1
+        for words in sol.attempt_statuses:
+            self._attempt_statuses.update(words)
         self._iters += [int(i) for i in sol.iterations]
         self._walls += [float(t) for t in sol.wall_time]
         self._solve_time += float(np.sum(sol.solve_time))
@@ -386,8 +389,9 @@ class AgentGroup:
     # ------------------------------------------------------------------ phase 4
     def finish(self) -> dict[str, Any]:
         """First inputs ``v, w (n_o, 3)`` of the owned agents, their plans kept for the next
-        step, and the step's record: status counts, failed agents (number of failed solves),
-        the agents that fell back to their shifted plan, iterations and solver time."""
+        step, and the step's record: status counts (of the solves and of their attempts), failed
+        agents (number of failed solves), the agents that fell back to their shifted plan,
+        iterations and solver time."""
         sp = self.spec
         X, v, w, p = from_stage(self._Rb, self._x, self._u)
         lim = sp.limits
@@ -406,6 +410,7 @@ class AgentGroup:
             "plan_p": np.swapaxes(p, 0, 1),
             "plan_X": np.swapaxes(X, 0, 1),
             "statuses": dict(self._statuses),
+            "attempt_statuses": dict(self._attempt_statuses),
             "failed": dict(self._failed),
             "fallback": self.owned[back].tolist(),
             "iterations": self._iters,

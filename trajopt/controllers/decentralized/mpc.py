@@ -161,7 +161,9 @@ class DecentralizedMPC:
     Notes
     -----
     Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was),
-    ``agent_statuses`` (counts over all agent solves), ``failed_agents`` (agent -> failed
+    ``agent_statuses`` (counts over all agent
+    solves, each the status of the attempt it used), ``attempt_statuses`` (counts over every
+    attempt of those solves, retries included), ``failed_agents`` (agent -> failed
     solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
@@ -439,6 +441,7 @@ class DecentralizedMPC:
         v = np.empty((n, 3))
         w = np.empty((n, 3))
         statuses: Counter = Counter()
+        attempt_statuses: Counter = Counter()
         failed: dict[int, int] = {}
         fallback: list[int] = []
         iters: list[int] = []
@@ -451,6 +454,7 @@ class DecentralizedMPC:
             v[ids], w[ids] = f["v"], f["w"]
             plan_p[:, ids], plan_X[:, ids] = f["plan_p"], f["plan_X"]
             statuses.update(f["statuses"])
+            attempt_statuses.update(f["attempt_statuses"])
             failed.update(f["failed"])
             fallback += f["fallback"]
             iters += f["iterations"]
@@ -464,6 +468,7 @@ class DecentralizedMPC:
         info: dict[str, Any] = {
             "status": "optimal" if not bad else bad[0],
             "agent_statuses": dict(statuses),
+            "attempt_statuses": dict(attempt_statuses),
             "failed_agents": {int(a): int(c) for a, c in sorted(failed.items())},
             "fallback_agents": sorted(int(a) for a in fallback),
             "sweeps": self.sweeps,

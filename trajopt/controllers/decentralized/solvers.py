@@ -21,6 +21,7 @@ Further solvers plug in with :func:`register_agent_solver`.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from trajopt.controllers.convex.backend import STATUS_MAP, status_word
+from trajopt.controllers.convex.backend import STATUS_MAP, USABLE, status_word
 from trajopt.controllers.convex.clarabel_backend import BASE_SETTINGS
 from trajopt.controllers.convex.mpc import CLARABEL_SETTINGS, RETRY_SETTINGS
 from trajopt.controllers.decentralized.program import (
@@ -54,7 +55,13 @@ class BatchSolution:
     :data:`~trajopt.controllers.convex.backend.STATUS_MAP`), ``solver_word`` the solver's own,
     ``x (b, H+1, 12)`` and ``u (b, H, nu)`` the stage solution (NaN where unusable),
     ``iterations``, ``attempts``, ``solve_time`` (s, inside the solver) and ``wall_time`` (s,
-    the agent's share of the call: its data hand-over, solves and unpacking) per agent.
+    the agent's share of the call: its data hand-over, solves and unpacking) per agent;
+    ``attempt_statuses`` every attempt's word per agent, in order, and ``used_attempt`` the
+    attempt whose solution is used (1-based; 0: none usable). Of an agent's attempts the first
+    ``"optimal"`` one is used, else the first ``"optimal_inaccurate"`` one, so that a failed
+    retry never discards a usable answer (as :meth:`ConvexMPC._solve
+    <trajopt.controllers.convex.ConvexMPC>` does); ``status``, ``solver_word`` and
+    ``iterations`` are those of the used attempt (of the last one when none is usable).
     """
 
     status: list[str]
@@ -65,6 +72,10 @@ class BatchSolution:
     attempts: NDArray[np.int_]
     solve_time: Array
     wall_time: Array
+    attempt_statuses: list[list[str]] = dataclasses.field(default_factory=list)
+    used_attempt: NDArray[np.int_] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64)
+    )
 
 
 class AgentSolver(Protocol):
@@ -384,6 +395,8 @@ def _empty_solution(prog: StagePrograms, n: int) -> BatchSolution:
         attempts=np.zeros(n, dtype=np.int64),
         solve_time=np.zeros(n),
         wall_time=np.zeros(n),
+        attempt_statuses=[[] for _ in range(n)],
+        used_attempt=np.zeros(n, dtype=np.int64),
     )
 
 
@@ -393,7 +406,8 @@ class ClarabelAgents:
     A solver is (re)built when the agent's layout changes (its slot count); otherwise each step
     updates ``P, q, A, b`` in place and each further sweep only ``q, b``. An attempt that does
     not end ``Solved`` is retried with :data:`~trajopt.controllers.convex.RETRY_SETTINGS`, as
-    ConvexMPC does; an exception inside Clarabel is an attempt with status ``solver_error``.
+    ConvexMPC does, and the first usable attempt is kept (:class:`BatchSolution`); an exception
+    inside Clarabel is an attempt with status ``solver_error``.
     """
 
     name = "clarabel"
@@ -434,10 +448,8 @@ class ClarabelAgents:
             for j, (pos, a) in enumerate(zip(at.tolist(), agents[rows].tolist(), strict=True)):
                 t_agent = time.perf_counter()
                 held = self._solvers.get(a)
-                attempts, sol, word = 0, None, ""
                 t_solve = 0.0
-                for opts in [base] + [{**base, **r} for r in RETRY_SETTINGS]:
-                    attempts += 1
+                for n_att, opts in enumerate([base] + [{**base, **r} for r in RETRY_SETTINGS], 1):
                     try:
                         if held is None or held[0] != key:
                             P, A = lay.matrices(data["P"][j], data["A"][j])
@@ -465,19 +477,20 @@ class ClarabelAgents:
                             raise
                         self._solvers.pop(a, None)
                         held, sol, word = None, None, "SolverError"
-                        continue
-                    if word == "Solved":
-                        break
-                status = STATUS_MAP.get(word, "solver_error")
-                out.status[pos] = status
-                out.solver_word[pos] = word
-                out.attempts[pos] = attempts
-                out.solve_time[pos] = t_solve
-                if sol is not None:
-                    out.iterations[pos] = int(sol.iterations)
-                    if status in ("optimal", "optimal_inaccurate"):
+                    status = STATUS_MAP.get(word, "solver_error")
+                    out.attempt_statuses[pos].append(status)
+                    usable = status in USABLE and sol is not None
+                    if usable and (status == "optimal" or not out.used_attempt[pos]):
                         x, u = lay.unpack(np.asarray(sol.x), prog.x0[rows[j]], pad_nu)
                         out.x[pos], out.u[pos] = x, u
+                        out.used_attempt[pos] = n_att
+                    if out.used_attempt[pos] in (0, n_att):  # the used attempt, else the last
+                        out.status[pos], out.solver_word[pos] = status, word
+                        out.iterations[pos] = -1 if sol is None else int(sol.iterations)
+                    if status == "optimal":
+                        break
+                out.attempts[pos] = len(out.attempt_statuses[pos])
+                out.solve_time[pos] = t_solve
                 out.wall_time[pos] = fill_share + time.perf_counter() - t_agent
         return out
 
@@ -557,11 +570,13 @@ class ClarabelBlock:
             out.status[pos], out.solver_word[pos] = status, word
             out.iterations[pos] = int(sol.iterations)
             out.attempts[pos] = 1
+            out.attempt_statuses[pos] = [status]
             out.solve_time[pos] = float(sol.solve_time) / len(parts)
             out.wall_time[pos] = out.solve_time[pos]
             if status in ("optimal", "optimal_inaccurate"):
                 x, u = lay.unpack(z[c0 : c0 + lay.nz], prog.x0[select[pos]], pad_nu)
                 out.x[pos], out.u[pos] = x, u
+                out.used_attempt[pos] = 1
         return out
 
 
@@ -584,7 +599,8 @@ class IpmAgents:
 
     Clarabel-named settings that the solver knows are passed on (``tol_gap_abs``, ...); an
     agent that does not end ``solved`` is retried with
-    :data:`~trajopt.controllers.convex.RETRY_SETTINGS` like the Clarabel solver's agents. Each
+    :data:`~trajopt.controllers.convex.RETRY_SETTINGS` like the Clarabel solver's agents, and
+    keeps its first usable attempt (:class:`BatchSolution`). Each
     agent's program is solved with its used separation slots only (one call per distinct slot
     count): an idle slot is a variable of the interior-point iteration, so padding to the
     batch's capacity would make an agent's answer depend on the agents batched with it.
@@ -635,7 +651,7 @@ class IpmAgents:
 
         nu = arrays["B"].shape[-1]
         todo = np.arange(len(rows))
-        for extra in [{}] + list(RETRY_SETTINGS):
+        for n_att, extra in enumerate([{}] + list(RETRY_SETTINGS), 1):
             if not len(todo):
                 break
             opts = {k: v for k, v in {**base, **extra}.items() if k in known}
@@ -646,19 +662,24 @@ class IpmAgents:
             except BaseException as exc:
                 if not recordable_error(exc):
                     raise
-                out.attempts[rows[todo]] += 1
+                for pos in rows[todo].tolist():
+                    out.attempts[pos] += 1
+                    out.attempt_statuses[pos].append("solver_error")
                 break
             share = (time.perf_counter() - t0) / len(todo)
             for j, pos in enumerate(rows[todo].tolist()):
                 word = sol.status[j]
-                out.status[pos] = IPM_STATUS.get(word, "solver_error")
-                out.solver_word[pos] = word
-                out.iterations[pos] = int(sol.iterations[j])
+                status = IPM_STATUS.get(word, "solver_error")
+                out.attempt_statuses[pos].append(status)
                 out.attempts[pos] += 1
                 out.solve_time[pos] += share
                 out.wall_time[pos] += share
-                if out.status[pos] in ("optimal", "optimal_inaccurate"):
+                if status in USABLE and (status == "optimal" or not out.used_attempt[pos]):
                     out.x[pos], out.u[pos, :, :nu] = sol.x[j], sol.u[j]
+                    out.used_attempt[pos] = n_att
+                if out.used_attempt[pos] in (0, n_att):  # the used attempt, else the last
+                    out.status[pos], out.solver_word[pos] = status, word
+                    out.iterations[pos] = int(sol.iterations[j])
             todo = todo[[out.status[p] != "optimal" for p in rows[todo].tolist()]]
 
 
