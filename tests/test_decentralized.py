@@ -660,3 +660,38 @@ def test_ipm_agents_keep_a_usable_first_attempt_over_failed_retries(step7, monke
     assert out.status == ["optimal"] * sc.n and (out.used_attempt == 2).all()
     assert out.attempt_statuses == [["optimal_inaccurate", "optimal"]] * sc.n
     assert np.all(out.x == 3.0)
+
+
+class _WorstWords(ClarabelAgents):
+    """Agent 3's solves fail (solver_error), agent 2's end optimal_inaccurate."""
+
+    def solve(self, prog, agents, select, settings):
+        out = super().solve(prog, agents, select, settings)
+        for pos, a in enumerate(np.asarray(agents)[select].tolist()):
+            if a == 3:
+                out.status[pos] = "solver_error"
+                out.x[pos] = np.nan
+                out.u[pos] = np.nan
+            if a == 2:
+                out.status[pos] = "optimal_inaccurate"
+        return out
+
+
+def test_step_status_is_the_worst_word_by_severity():
+    """A step with a failed solve and an inaccurate one is solver_error (the alphabetical first
+    word would be optimal_inaccurate); the ranking puts every failure above an inaccurate
+    optimum."""
+    register_agent_solver("worst-words", _WorstWords)
+    try:
+        c = DecentralizedMPC(horizon=2, sweeps=1, solver="worst-words")
+        info = simulate(S.paper_rigid(0), c, steps=1).info[0]
+    finally:
+        unregister_agent_solver("worst-words")
+    assert set(info["agent_statuses"]) == {"optimal", "optimal_inaccurate", "solver_error"}
+    assert info["status"] == "solver_error" and info["fallback_agents"] == [3]
+    from trajopt.controllers.decentralized.mpc import SEVERITY, worst_status
+
+    for bad in SEVERITY[2:]:
+        assert worst_status(["optimal", "optimal_inaccurate", bad]) == bad
+    assert worst_status(["optimal_inaccurate", "optimal"]) == "optimal_inaccurate"
+    assert worst_status(["solver_error", "some_new_word"]) == "some_new_word"

@@ -46,6 +46,32 @@ Array = np.ndarray
 
 COORDINATIONS = ("jacobi", "gauss-seidel")
 SQRT3 = float(np.sqrt(3.0))
+#: Agent-solve statuses from best to worst: a step's status is the worst word of its solves
+#: (a failure ranks above an inaccurate optimum; a word not listed ranks worst).
+SEVERITY = (
+    "optimal",
+    "optimal_inaccurate",
+    "user_limit",
+    "infeasible_inaccurate",
+    "unbounded_inaccurate",
+    "infeasible",
+    "unbounded",
+    "solver_error",
+)
+
+
+def worst_status(words) -> str:
+    """The worst of the statuses ``words`` by :data:`SEVERITY` (``"optimal"`` for none).
+
+    Examples
+    --------
+    >>> worst_status(["optimal", "solver_error", "optimal_inaccurate"])
+    'solver_error'
+    >>> worst_status([])
+    'optimal'
+    """
+    rank = {w: k for k, w in enumerate(SEVERITY)}
+    return max(words, key=lambda w: rank.get(w, len(SEVERITY)), default="optimal")
 
 
 def partition_agents(points: Array, parts: int) -> list[Array]:
@@ -160,8 +186,8 @@ class DecentralizedMPC:
 
     Notes
     -----
-    Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was),
-    ``agent_statuses`` (counts over all agent
+    Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was, else the
+    worst word of its solves by :data:`SEVERITY`), ``agent_statuses`` (counts over all agent
     solves, each the status of the attempt it used), ``attempt_statuses`` (counts over every
     attempt of those solves, retries included), ``failed_agents`` (agent -> failed
     solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
@@ -463,10 +489,9 @@ class DecentralizedMPC:
             in_programs += f["pairs_in_programs"]
             activations += f["activations"]
         self.plan = {"p": plan_p, "X": plan_X}
-        bad = sorted(s for s in statuses if s != "optimal")
         solves = sum(statuses.values())
         info: dict[str, Any] = {
-            "status": "optimal" if not bad else bad[0],
+            "status": worst_status(sorted(statuses)),
             "agent_statuses": dict(statuses),
             "attempt_statuses": dict(attempt_statuses),
             "failed_agents": {int(a): int(c) for a, c in sorted(failed.items())},
@@ -511,4 +536,12 @@ def slots_of(n: int, pairs: Array) -> tuple[Array, Array]:
     return partner, used
 
 
-__all__ = ["COORDINATIONS", "DecentralizedMPC", "colour_classes", "partition_agents", "slots_of"]
+__all__ = [
+    "COORDINATIONS",
+    "SEVERITY",
+    "DecentralizedMPC",
+    "colour_classes",
+    "partition_agents",
+    "slots_of",
+    "worst_status",
+]
