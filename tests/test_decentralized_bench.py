@@ -162,3 +162,32 @@ def test_table_lines_show_the_block(tiny_block):
     rows = [ln.split() for ln in lines if ln.split()[:2] in (["7", "2"], ["10", "2"])]
     assert [r[0] for r in rows] == ["7", "10"]
     assert f"{tiny_block['scaling_exponent']:.2f}" in text
+
+
+def _stub_block(monkeypatch, horizon: int) -> dict:
+    """The block at a level with one 1000-agent row, its measurements stubbed (each row's
+    median 0.5 s): what the block makes of the rows, not a measurement."""
+    level = {"agents": (1000,), "steps": 1, "states": 1, "budget_s": 60.0, "convergence": ()}
+    monkeypatch.setitem(bench_decentralized.LEVELS, "stub", level)
+    agent = {"agent_median_s": 1e-3, "agent_solver_median_s": 1e-3, "central_fast_median_s": 1e-2,
+             "agent_speedup_vs_central": 10.0, "agents": 7, "horizon": horizon, "states": 1,
+             "team_step_median_s": 1e-2}  # fmt: skip
+    monkeypatch.setattr(bench_decentralized, "bench_agent", lambda *a, **k: dict(agent))
+    row = {"median_s": 0.5, "cpu_median_s": 0.5, "peak_memory_mb": 1.0, "statuses": ["optimal"]}
+    monkeypatch.setattr(
+        bench_decentralized,
+        "scaling_case",
+        lambda n, h, steps, **o: {"agents": n, "horizon": h, **row},
+    )
+    return bench_decentralized.bench_decentralized("stub", horizon=horizon)
+
+
+@pytest.mark.parametrize("horizon, expect", [(4, None), (10, 0.5)])
+def test_the_1000_agent_figure_is_the_h10_row_only(monkeypatch, horizon, expect):
+    """``n1000_h10_s`` and its printed "H = 10" line come from a 1000-agent row at H = 10 only:
+    a 1000-agent row at another horizon is not reported as H = 10."""
+    d = _stub_block(monkeypatch, horizon)
+    assert d["scaling"][0]["agents"] == 1000 and d["scaling"][0]["horizon"] == horizon
+    assert d["n1000_h10_s"] == expect
+    line = next(ln for ln in bench_decentralized.format_lines(d) if "1000 agents" in ln)
+    assert ("not run" in line) == (expect is None), line

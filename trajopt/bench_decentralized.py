@@ -235,7 +235,7 @@ def bench_decentralized(
     cpu = fit_agents_exponent(rows, "cpu_median_s")
     out["scaling_cpu_fit"] = cpu
     out["scaling_cpu_exponent"] = None if cpu is None else cpu["exponent"]
-    big = next((r for r in rows if r["agents"] == 1000), None)
+    big = next((r for r in rows if r["agents"] == 1000 and r["horizon"] == 10), None)
     out["n1000_h10_s"] = None if big is None else big.get("median_s")
     conv = []
     for n, h, budget in cfg["convergence"]:
