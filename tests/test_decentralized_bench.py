@@ -61,6 +61,8 @@ def test_block_convergence_rows_record_a_missed_budget(tiny_block):
     assert row["agents"] == 7 and row["budget"] == 3 and row["scenario"] == "paper-rigid"
     assert row["central_steps"] is None and row["decentralized_steps"] is None
     assert row["central_final_error"] > 1e-6 and row["decentralized_final_error"] > 1e-6
+    assert row["central_stop_reason"] == row["decentralized_stop_reason"] == "steps"
+    assert row["central_steps_run"] == row["decentralized_steps_run"] == 3
     assert row["steps_ratio"] is None
 
 
@@ -116,6 +118,13 @@ def _synthetic_result() -> dict:
          "central_steps": None, "decentralized_steps": 302, "steps_ratio": None,
          "central_final_error": 48.0, "decentralized_final_error": 9e-7,
          "central_step_median_s": 0.05, "decentralized_step_median_s": 0.6},
+        {"scenario": "sparse-rigid-100", "agents": 100, "horizon": 3, "budget": 400,
+         "central_steps": 150, "decentralized_steps": None, "steps_ratio": None,
+         "central_final_error": 9e-7, "decentralized_final_error": 3.5,
+         "central_stop_reason": "converged", "central_steps_run": 150,
+         "decentralized_stop_reason": "collision: agents 4 and 9 at step 57",
+         "decentralized_steps_run": 57,
+         "central_step_median_s": 0.1, "decentralized_step_median_s": 0.9},
     ]  # fmt: skip
     return {
         "level": "quick",
@@ -145,11 +154,15 @@ def test_scale_section_shows_the_fitted_exponents_and_steps(tmp_path):
     assert "Numbers from bench.json" in text
     assert "N^1.40" in text and "N^0.90" in text, text
     assert "> 400 (4.8e+01)" in text and "302" in text
+    # a run the simulator stopped early shows why, not "> budget"
+    assert "stopped at step 57: collision (3.5e+00)" in text, text
+    assert "> 400 (3.5e+00)" not in text
     summary = json.loads((tmp_path / "report-summary.json").read_text())
     res = summary["documents"]["s.pdf"]["sections"][0]["result"]
     assert res["fits"]["central"]["points"] == 4  # the H = 5 row is not fitted
     assert abs(res["fits"]["decentralized"]["exponent"] - 0.9) < 1e-9
     assert res["convergence"][1]["central_steps"] is None
+    assert res["convergence"][2]["decentralized_stop_reason"].startswith("collision")
 
 
 def test_table_lines_show_the_block(tiny_block):

@@ -150,7 +150,9 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
 def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options: Any) -> dict:
     """Steps to bearing error :data:`CONVERGED` of the centralized fast ConvexMPC and of
     :class:`DecentralizedMPC` (``options``) at the same horizon, on ``paper_rigid(0)`` (``n =
-    7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached)."""
+    7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached),
+    with the simulator's ``stop_reason`` and the steps it ran (a run can stop before the
+    budget: a collision, a nonfinite state)."""
     from trajopt import scenario as S
     from trajopt.controllers.convex import ConvexMPC
     from trajopt.controllers.decentralized import DecentralizedMPC
@@ -166,6 +168,8 @@ def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options
         tr = simulate(sc, ctrl, steps=budget, stop_tol=CONVERGED)
         out[f"{key}_steps"] = tr.steps_to(CONVERGED)
         out[f"{key}_final_error"] = float(tr.bearing_error[-1])
+        out[f"{key}_stop_reason"] = str(tr.stop_reason)
+        out[f"{key}_steps_run"] = int(tr.n_steps)
         out[f"{key}_step_median_s"] = _median([float(i["wall_time"]) for i in tr.info])
         out[f"{key}_statuses"] = sorted({str(s) for s in tr.status})
         out[f"{key}_wall_s"] = time.perf_counter() - t0

@@ -11,7 +11,8 @@ Two measurements of :func:`trajopt.bench.run` (the same result the "Performance"
   plotted points;
 * closed-loop steps to bearing error 1e-6 of both controllers at the same horizon against N
   (``decentralized.convergence``; a controller that does not reach it within the row's budget is
-  drawn at the budget, hollow).
+  drawn at the budget, hollow; one the simulator stopped early, its ``stop_reason`` a collision
+  or a nonfinite state, at the step it stopped, as x, and the table says why).
 """
 
 from __future__ import annotations
@@ -117,8 +118,20 @@ def _draw_convergence(ax, rows: list[dict]) -> None:
         ("decentralized", "s", "DecentralizedMPC"),
     ):
         hit = [(r["agents"], r[f"{key}_steps"]) for r in rows if r.get(f"{key}_steps")]
-        miss = [(r["agents"], r["budget"]) for r in rows if not r.get(f"{key}_steps")]
+        out = [r for r in rows if not r.get(f"{key}_steps")]
+        miss = [(r["agents"], r["budget"]) for r in out if not _stopped_early(r, key)]
+        early = [
+            (r["agents"], r.get(f"{key}_steps_run") or 1) for r in out if _stopped_early(r, key)
+        ]
         (line,) = ax.loglog([p[0] for p in hit], [p[1] for p in hit], mark, label=label)
+        if early:
+            ax.loglog(
+                [p[0] for p in early],
+                [p[1] for p in early],
+                "x",
+                color=line.get_color(),
+                label=f"{label}: stopped early (collision or nonfinite state)",
+            )
         if miss:
             ax.loglog(
                 [p[0] for p in miss],
@@ -135,10 +148,27 @@ def _draw_convergence(ax, rows: list[dict]) -> None:
     ax.legend(fontsize=6)
 
 
+def _stopped_early(r: dict, key: str) -> bool:
+    """True when the run of ``key`` stopped before its budget without converging (a collision,
+    a nonfinite state: the simulator's ``stop_reason``)."""
+    return r.get(f"{key}_stop_reason") not in (None, "steps", "converged")
+
+
+def _steps_cell(r: dict, key: str) -> Any:
+    """Steps to 1e-6, or why not: ``> budget (final error)`` when the budget ran out, ``stopped
+    at step k: reason (final error)`` when the simulator stopped the run early."""
+    s = r.get(f"{key}_steps")
+    if s is not None:
+        return s
+    err = f"{r[f'{key}_final_error']:.1e}"
+    if _stopped_early(r, key):
+        kind = str(r[f"{key}_stop_reason"]).split(":")[0].replace("_", " ")
+        return f"stopped at step {r.get(f'{key}_steps_run', '?')}: {kind} ({err})"
+    return f"> {r['budget']} ({err})"
+
+
 def _convergence_table(rows: list[dict]) -> Table:
-    def steps(r: dict, key: str) -> Any:
-        s = r.get(f"{key}_steps")
-        return s if s is not None else f"> {r['budget']} ({r[f'{key}_final_error']:.1e})"
+    steps = _steps_cell
 
     return Table(
         "Closed-loop steps to bearing error 1e-6",
@@ -167,7 +197,9 @@ def _convergence_table(rows: list[dict]) -> Table:
         ],
         caption=(
             "Both controllers from the same initial state at the same horizon; a run that does "
-            "not reach 1e-6 within the budget shows '> budget (final bearing error)'. The "
+            "not reach 1e-6 within the budget shows '> budget (final bearing error)', one the "
+            "simulator stopped early 'stopped at step k: reason (final bearing error)' (a "
+            "collision or a nonfinite state). The "
             "contract of DecentralizedMPC is at most twice the centralized steps."
         ),
         csv="scale_convergence.csv",
@@ -234,7 +266,8 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
                 "rounds, in one process."
                 + (
                     " Right: closed-loop steps to bearing error 1e-6 (hollow: not reached "
-                    "within the budget, drawn at the budget)."
+                    "within the budget, drawn at the budget; x: stopped early by the simulator, "
+                    "drawn at the step it stopped)."
                     if rows
                     else ""
                 ),
@@ -245,9 +278,8 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         c.add_table(_convergence_table(rows))
     summary["central_steps"] = cen
     summary["decentralized_steps"] = dec
-    summary["convergence"] = [
-        {k: r.get(k) for k in ("agents", "horizon", "central_steps", "decentralized_steps")}
-        for r in rows
-    ]
+    keys = ("agents", "horizon", "central_steps", "decentralized_steps",
+            "central_stop_reason", "decentralized_stop_reason")  # fmt: skip
+    summary["convergence"] = [{k: r.get(k) for k in keys} for r in rows]
     c.summary = summary
     return c
