@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
 from pypdf import PdfReader
 
 from trajopt import bench, bench_decentralized, report
+from trajopt.controllers.decentralized import register_agent_solver, unregister_agent_solver
+from trajopt.controllers.decentralized.solvers import ClarabelAgents
 from trajopt.provenance import code_fingerprint
 from trajopt.report import Document, Section
 from trajopt.report.sections import scale
@@ -41,6 +44,49 @@ def test_block_has_the_agent_solve_beside_the_central_step(tiny_block):
         d["agent_speedup_vs_central"], d["central_fast_median_s"] / d["agent_median_s"]
     )
     assert len(a["central_times_s"]) == len(a["team_times_s"]) == 3
+    # the solve alone: one per agent and state; the share: of batches of >= 1 problems
+    assert len(a["agent_alone_times_s"]) == 7 * 3
+    assert d["agent_median_s"] == float(np.median(a["agent_alone_times_s"]))
+    assert d["agent_share_median_s"] > 0 and d["agent_share_batch"] >= 1
+    assert math.isclose(
+        d["agent_share_speedup_vs_central"],
+        d["central_fast_median_s"] / d["agent_share_median_s"],
+    )
+
+
+class _Batched(ClarabelAgents):
+    """A stand-in for a batched solver: every call costs at least SLEEP seconds whatever its
+    batch, and reports each agent's share of the call (call time / batch), as the IPM does."""
+
+    SLEEP = 0.05
+    sizes: list[int] = []
+
+    def solve(self, prog, agents, select, settings):
+        t = time.perf_counter()
+        time.sleep(self.SLEEP)
+        out = super().solve(prog, agents, select, settings)
+        _Batched.sizes.append(len(select))
+        out.batch[:] = len(select)
+        out.wall_time[:] = (time.perf_counter() - t) / len(select)
+        return out
+
+
+def test_agent_median_is_a_solve_alone_not_a_share_of_a_batch():
+    """``agent_median_s`` is one agent's program solved alone (a batch of one: it costs at least
+    the call's fixed SLEEP), and the amortised share of the batched calls is reported beside
+    it, named as such, with its batch size."""
+    register_agent_solver("batched-stand-in", _Batched)
+    _Batched.sizes = []
+    try:
+        a = bench_decentralized.bench_agent(states=1, horizon=2, solver="batched-stand-in")
+    finally:
+        unregister_agent_solver("batched-stand-in")
+    alone = a["agent_alone_times_s"]
+    # the 7 solves after the last step are batches of one
+    assert len(alone) == 7 * 2 and _Batched.sizes[-7:] == [1] * 7
+    assert min(alone) >= _Batched.SLEEP and a["agent_median_s"] >= _Batched.SLEEP
+    assert a["agent_share_batch"] > 1  # Gauss-Seidel colour classes of several agents
+    assert a["agent_median_s"] == float(np.median(alone))
 
 
 def test_block_scaling_rows_and_exponent(tiny_block):
@@ -136,6 +182,8 @@ def _synthetic_result() -> dict:
             "scaling": dec,
             "convergence": conv,
             "agent_median_s": 0.004,
+            "agent_share_median_s": 0.0025,
+            "agent_share_batch": 3.0,
             "central_fast_median_s": 0.08,
             "options": {},
         },
@@ -156,6 +204,9 @@ def test_scale_section_shows_the_fitted_exponents_and_steps(tmp_path):
     assert "> 400 (4.8e+01)" in text and "302" in text
     # a run the simulator stopped early shows why, not "> budget"
     assert "stopped at step 57: collision (3.5e+00)" in text, text
+    # both agent figures, each named: the solve alone and the share of a batched call
+    assert "solved alone took 4 ms (median) against 80 ms" in text, text
+    assert "amortised share of a call was 2.5 ms" in text and "the 3 problems it" in text
     assert "> 400 (3.5e+00)" not in text
     summary = json.loads((tmp_path / "report-summary.json").read_text())
     res = summary["documents"]["s.pdf"]["sections"][0]["result"]
@@ -171,7 +222,8 @@ def test_table_lines_show_the_block(tiny_block):
     lines = bench_decentralized.format_lines(tiny_block)
     text = "\n".join(lines)
     assert lines[0].startswith("DecentralizedMPC (tiny), 7 agents, H = 2")
-    assert "one agent's solve" in text and "target <= 5 ms" in text
+    assert "one agent's solve, alone" in text and "target <= 5 ms" in text
+    assert "agent's share of a batched call" in text and "problems solved together" in text
     rows = [ln.split() for ln in lines if ln.split()[:2] in (["7", "2"], ["10", "2"])]
     assert [r[0] for r in rows] == ["7", "10"]
     assert f"{tiny_block['scaling_exponent']:.2f}" in text

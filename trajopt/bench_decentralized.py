@@ -3,10 +3,14 @@
 :func:`bench_decentralized` returns the JSON block ``decentralized``:
 
 * ``agent_median_s``: one agent's solve at 7 agents (``paper_rigid(0)``), H = 10: the median
-  wall time of an agent-program solve (the solver call and its data hand-over), over the agent
-  solves of every step of a closed-loop run; measured side by side in the same process with the
-  centralized fast ConvexMPC step on the same states (``central_fast_median_s``, and
-  ``agent_speedup_vs_central``, their ratio);
+  wall time of one agent's program solved alone (a batch of one: the solver call and its data
+  hand-over), each agent's program of each step's last round, over the states of a closed-loop
+  run; measured side by side in the same process with the centralized fast ConvexMPC step on
+  the same states (``central_fast_median_s``, and ``agent_speedup_vs_central``, their ratio);
+* ``agent_share_median_s``: the same run's median amortised share of an agent solve inside the
+  controller (a batched solver's call time divided by the ``agent_share_batch`` problems it
+  solved together; less than a solve alone, and not what one agent's computer would spend),
+  and ``agent_share_speedup_vs_central``;
 * ``scaling``: rows ``agents, horizon, median_s, peak_memory_mb`` (plus the sweeps, colour
   rounds, guarded pairs and the solver's share) of a whole team step on
   :func:`~trajopt.scenario.sparse_rigid` teams, median over a few closed-loop steps; cases
@@ -69,7 +73,10 @@ def _median(xs: list[float]) -> float | None:
 def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str, Any]:
     """Agent solves of :class:`DecentralizedMPC` and centralized fast ConvexMPC steps on the
     same closed-loop states of ``paper_rigid(0)``, interleaved step by step (each controller
-    from its own previous plan, after one untimed warm-up step)."""
+    from its own previous plan, after one untimed warm-up step). After each team step every
+    agent's program of its last round is solved again alone (a batch of one, untimed by the
+    step): the single-agent time; the controller's own per-agent figure is an amortised share
+    of its batched calls."""
     from trajopt import scenario as S
     from trajopt.controllers.convex import ConvexMPC
     from trajopt.controllers.decentralized import DecentralizedMPC
@@ -84,7 +91,9 @@ def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str
         c.reset(sc)
         c.step(seq[0])
         c.reset(sc)
-    cen_t, dec_t, agent_wall, agent_solver, rounds = [], [], [], [], []
+    cen_t, dec_t, agent_share, agent_solver, rounds = [], [], [], [], []
+    alone: list[float] = []
+    batch: list[float] = []
     cen_cpu, dec_cpu = [], []
     for st in seq:
         t, c = time.perf_counter(), time.process_time()
@@ -95,18 +104,24 @@ def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str
         _, _, info = dec.step(st)
         dec_t.append(time.perf_counter() - t)
         dec_cpu.append(time.process_time() - c)
-        agent_wall.append(info["agent_wall_median"])
+        agent_share.append(info["agent_share_median"])
+        batch.append(info["agent_batch_median"])
         agent_solver.append(info["agent_solve_time"])
         rounds.append(info["rounds"])
-    a, c = _median(agent_wall), _median(cen_t)
+        alone += solve_alone(dec)
+    a, c, sh = _median(alone), _median(cen_t), _median(agent_share)
     return {
         "agents": sc.n,
         "horizon": horizon,
         "states": len(seq),
         "agent_median_s": a,
+        "agent_share_median_s": sh,
+        "agent_share_batch": _median(batch),
         "agent_solver_median_s": _median(agent_solver),
         "central_fast_median_s": c,
         "agent_speedup_vs_central": (c / a) if a and c else None,
+        "agent_share_speedup_vs_central": (c / sh) if sh and c else None,
+        "agent_alone_times_s": alone,
         "team_step_median_s": _median(dec_t),
         "central_cpu_median_s": _median(cen_cpu),
         "team_step_cpu_median_s": _median(dec_cpu),
@@ -114,6 +129,20 @@ def bench_agent(states: int = 12, horizon: int = 10, **options: Any) -> dict[str
         "central_times_s": cen_t,
         "team_times_s": dec_t,
     }
+
+
+def solve_alone(ctrl: Any) -> list[float]:
+    """Wall time (s) of each agent's current program (its step's last round) solved alone, a
+    batch of one, by the in-process controller ``ctrl``'s own agent solver: the solver call and
+    its data hand-over, as one agent's computer would run it."""
+    out = []
+    for g in ctrl.groups:
+        prog = g.program()
+        for row in range(len(g.owned)):
+            t = time.perf_counter()
+            g.solver.solve(prog, g.owned, np.array([row]), g.settings)
+            out.append(time.perf_counter() - t)
+    return out
 
 
 def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any) -> dict:
@@ -137,7 +166,8 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
         "steps": len(times),
         "times_s": times,
         "solver_median_s": _median([float(i["solver_time"]) for i in tr.info]),
-        "agent_wall_median_s": _median([i["agent_wall_median"] for i in tr.info]),
+        "agent_share_median_s": _median([i["agent_share_median"] for i in tr.info]),
+        "agent_share_batch": _median([i["agent_batch_median"] for i in tr.info]),
         "agent_wall_share": _median([i["agent_wall_total"] / i["wall_time"] for i in tr.info]),
         "rounds": [i["rounds"] for i in tr.info],
         "guarded_pairs": [i["guarded_pairs"] for i in tr.info],
@@ -215,9 +245,10 @@ def bench_decentralized(
     out["machine_before"] = machine_info()
     say(f"decentralized: agent solves at 7 agents, H = {horizon} ...")
     agent = bench_agent(cfg["states"], horizon, **options)
-    out.update({k: agent[k] for k in ("agent_median_s", "agent_solver_median_s")})
-    out["central_fast_median_s"] = agent["central_fast_median_s"]
-    out["agent_speedup_vs_central"] = agent["agent_speedup_vs_central"]
+    keys = ("agent_median_s", "agent_share_median_s", "agent_share_batch",
+            "agent_solver_median_s", "central_fast_median_s", "agent_speedup_vs_central",
+            "agent_share_speedup_vs_central")  # fmt: skip
+    out.update({k: agent.get(k) for k in keys})
     out["agent"] = agent
     rows: list[dict] = []
     for n in cfg["agents"]:
@@ -257,11 +288,14 @@ def format_lines(d: dict[str, Any]) -> list[str]:
     lines = [
         f"DecentralizedMPC ({d['level']}), {a['agents']} agents, H = {a['horizon']}, "
         f"{a['states']} states (median wall time)",
-        f"  one agent's solve               {format_seconds(d['agent_median_s']):>10}   "
+        f"  one agent's solve, alone        {format_seconds(d['agent_median_s']):>10}   "
         f"target <= {format_seconds(DT['agent_median_s'])}",
+        f"  agent's share of a batched call {format_seconds(d.get('agent_share_median_s')):>10}   "
+        f"(call time / {format_seconds(d.get('agent_share_batch'), '')} problems solved together)",
         f"  centralized fast step, same run {format_seconds(d['central_fast_median_s']):>10}   "
-        f"ratio {format_seconds(d['agent_speedup_vs_central'], '')}x "
-        f"(target >= {DT['agent_speedup_vs_central']:g}x)",
+        f"ratio to the solve alone {format_seconds(d['agent_speedup_vs_central'], '')}x "
+        f"(target >= {DT['agent_speedup_vs_central']:g}x), to the share "
+        f"{format_seconds(d.get('agent_share_speedup_vs_central'), '')}x",
         f"  whole team step                 {format_seconds(a['team_step_median_s']):>10}",
         "  team step on sparse random rigid graphs:",
         f"  {'N':>5} {'H':>3} {'median/step':>12} {'CPU/step':>10} {'peak MB':>8}  note",
@@ -302,4 +336,5 @@ __all__ = [
     "fit_agents_exponent",
     "format_lines",
     "scaling_case",
+    "solve_alone",
 ]

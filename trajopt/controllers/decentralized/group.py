@@ -239,6 +239,7 @@ class AgentGroup:
         self._failed: dict[int, int] = {}
         self._iters: list[int] = []
         self._walls: list[float] = []
+        self._batches: list[int] = []
         self._solve_time = 0.0
         self._activations = 0
         self.solver.new_step()
@@ -367,6 +368,7 @@ class AgentGroup:
             self._attempt_statuses.update(words)
         self._iters += [int(i) for i in sol.iterations]
         self._walls += [float(t) for t in sol.wall_time]
+        self._batches += [int(b) for b in sol.batch]
         self._solve_time += float(np.sum(sol.solve_time))
 
     def _activate(self, rows: Array, mask: Array) -> None:
@@ -416,6 +418,7 @@ class AgentGroup:
             "iterations": self._iters,
             "solve_time": self._solve_time,
             "walls": self._walls,
+            "batches": self._batches,
             "pairs_in_programs": int(self._active.sum()),
             "activations": self._activations,
         }

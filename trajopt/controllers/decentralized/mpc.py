@@ -193,12 +193,15 @@ class DecentralizedMPC:
     solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
-    ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
-    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
-    ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs`` (agent-pair slots the
-    programs held at the end, two per pair in both programs), ``pair_activations`` (slots added
-    after a violation), ``wall_time``, ``cpu_time`` (this process's CPU time of the step, every
-    thread: on a shared machine it measures the work where the wall time measures the load).
+    ``agent_share_median`` (median wall time per agent solve as an amortised share: a batched
+    solver's call time divided by the problems it solved together, not one agent's solve alone),
+    ``agent_batch_median`` (median problems per such call), ``agent_wall_total`` (total wall time
+    of the agent solves: the solver calls and their data hand-over), ``guarded_pairs`` (pairs
+    whose rows can bind), ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs``
+    (agent-pair slots the programs held at the end, two per pair in both programs),
+    ``pair_activations`` (slots added after a violation), ``wall_time``, ``cpu_time`` (this
+    process's CPU time of the step, every thread: on a shared machine it measures the work where
+    the wall time measures the load).
 
     Examples
     --------
@@ -472,6 +475,7 @@ class DecentralizedMPC:
         fallback: list[int] = []
         iters: list[int] = []
         walls: list[float] = []
+        batches: list[int] = []
         solver_time = 0.0
         in_programs = activations = 0
         plan_p = np.empty((H, n, 3))
@@ -485,6 +489,7 @@ class DecentralizedMPC:
             fallback += f["fallback"]
             iters += f["iterations"]
             walls += f["walls"]
+            batches += f["batches"]
             solver_time += f["solve_time"]
             in_programs += f["pairs_in_programs"]
             activations += f["activations"]
@@ -501,7 +506,8 @@ class DecentralizedMPC:
             "iterations": float(np.median(iters)) if iters else -1,
             "solver_time": solver_time,
             "agent_solve_time": solver_time / max(1, solves),
-            "agent_wall_median": float(np.median(walls)) if walls else None,
+            "agent_share_median": float(np.median(walls)) if walls else None,
+            "agent_batch_median": float(np.median(batches)) if batches else None,
             "agent_wall_total": float(np.sum(walls)),
             "guarded_pairs": int(len(self.last_step["pairs"])),
             "separation_radius": float(self.last_step["r"]),

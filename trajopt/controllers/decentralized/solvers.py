@@ -55,7 +55,8 @@ class BatchSolution:
     :data:`~trajopt.controllers.convex.backend.STATUS_MAP`), ``solver_word`` the solver's own,
     ``x (b, H+1, 12)`` and ``u (b, H, nu)`` the stage solution (NaN where unusable),
     ``iterations``, ``attempts``, ``solve_time`` (s, inside the solver) and ``wall_time`` (s,
-    the agent's share of the call: its data hand-over, solves and unpacking) per agent;
+    the agent's share of the call: its data hand-over, solves and unpacking; a batched solver's
+    call time divided by the problems it solved together, ``batch``) per agent;
     ``attempt_statuses`` every attempt's word per agent, in order, and ``used_attempt`` the
     attempt whose solution is used (1-based; 0: none usable). Of an agent's attempts the first
     ``"optimal"`` one is used, else the first ``"optimal_inaccurate"`` one, so that a failed
@@ -76,6 +77,8 @@ class BatchSolution:
     used_attempt: NDArray[np.int_] = dataclasses.field(
         default_factory=lambda: np.zeros(0, dtype=np.int64)
     )
+    #: Problems solved together in the agent's first attempt (1: solved alone).
+    batch: NDArray[np.int_] = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 class AgentSolver(Protocol):
@@ -397,6 +400,7 @@ def _empty_solution(prog: StagePrograms, n: int) -> BatchSolution:
         wall_time=np.zeros(n),
         attempt_statuses=[[] for _ in range(n)],
         used_attempt=np.zeros(n, dtype=np.int64),
+        batch=np.ones(n, dtype=np.int64),
     )
 
 
@@ -570,6 +574,7 @@ class ClarabelBlock:
             out.status[pos], out.solver_word[pos] = status, word
             out.iterations[pos] = int(sol.iterations)
             out.attempts[pos] = 1
+            out.batch[pos] = len(parts)
             out.attempt_statuses[pos] = [status]
             out.solve_time[pos] = float(sol.solve_time) / len(parts)
             out.wall_time[pos] = out.solve_time[pos]
@@ -667,6 +672,8 @@ class IpmAgents:
                     out.attempt_statuses[pos].append("solver_error")
                 break
             share = (time.perf_counter() - t0) / len(todo)
+            if n_att == 1:
+                out.batch[rows[todo]] = len(todo)
             for j, pos in enumerate(rows[todo].tolist()):
                 word = sol.status[j]
                 status = IPM_STATUS.get(word, "solver_error")

@@ -219,9 +219,17 @@ def _findings(
             "measured sizes)."
         )
     if d.get("agent_median_s") and d.get("central_fast_median_s"):
+        share = ""
+        if d.get("agent_share_median_s"):
+            share = (
+                f"; inside the controller's batched calls an agent's amortised share was "
+                f"{format_seconds(d['agent_share_median_s'])} (a call's time over the "
+                f"{format_seconds(d.get('agent_share_batch'), '')} problems it solved together)"
+            )
         out.append(
-            f"One agent's solve took {format_seconds(d['agent_median_s'])} (median) against "
-            f"{format_seconds(d['central_fast_median_s'])} for the centralized step at 7 agents."
+            f"One agent's program solved alone took {format_seconds(d['agent_median_s'])} "
+            f"(median) against {format_seconds(d['central_fast_median_s'])} for the centralized "
+            f"step at 7 agents{share}."
         )
     ratios = [r["steps_ratio"] for r in rows if r.get("steps_ratio")]
     if ratios:
@@ -251,6 +259,8 @@ def section(cfg: ReportConfig, out_dir: Path) -> SectionContent:
         "central_fit": _fit_text(fits["central"]),
         "decentralized_fit": _fit_text(fits["decentralized"]),
         "agent": format_seconds(d.get("agent_median_s")),
+        "agent_share": format_seconds(d.get("agent_share_median_s")),
+        "agent_batch": format_seconds(d.get("agent_share_batch"), ""),
         "central_step": format_seconds(d.get("central_fast_median_s")),
         "sweeps": str((d.get("options") or {}).get("sweeps", "default")),
     }

@@ -21,8 +21,11 @@
     data-figure(s.figures.scale_steps)
     [
       Fitted at H = #d.horizon: ConvexMPC #d.central_fit, DecentralizedMPC #d.decentralized_fit.
-      One agent's solve at 7 agents took #d.agent (median) beside #d.central_step for the
-      centralized step of the same run. A team step here runs every agent's solves in this
+      One agent's program at 7 agents solved alone (a batch of one, as on the agent's own
+      computer) took #d.agent (median) beside #d.central_step for the centralized step of the
+      same run; inside the controller, which solves the agents of a round in one batched call,
+      an agent's amortised share of a call was #d.agent_share (the call's time over the
+      #d.agent_batch problems it solved together), which is not one agent's solve. A team step here runs every agent's solves in this
       process (one batch per coordination round); on a cluster the partitions' solves run in
       parallel, so the solve time of a team step divides by the number of workers' cores, less
       the messages (docs/performance.md).
