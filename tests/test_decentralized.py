@@ -599,7 +599,7 @@ def test_a_usable_first_attempt_is_applied_not_the_shifted_plan(monkeypatch):
     c = DecentralizedMPC(horizon=2, sweeps=1, solver="clarabel", lazy_pairs=False)
     info = simulate(S.paper_rigid(0), c, steps=1).info[0]
     solves = sum(info["agent_statuses"].values())
-    assert info["fallback_agents"] == []
+    assert info["fallback_agents"] == [] and info["failed_agents"] == {}
     assert info["status"] == "optimal_inaccurate"
     assert info["agent_statuses"] == {"optimal_inaccurate": solves}
     assert info["attempt_statuses"] == {
@@ -689,6 +689,7 @@ def test_step_status_is_the_worst_word_by_severity():
         unregister_agent_solver("worst-words")
     assert set(info["agent_statuses"]) == {"optimal", "optimal_inaccurate", "solver_error"}
     assert info["status"] == "solver_error" and info["fallback_agents"] == [3]
+    assert info["failed_agents"] == {3: 1}  # agent 2's inaccurate solve was used, not failed
     from trajopt.controllers.decentralized.mpc import SEVERITY, worst_status
 
     for bad in SEVERITY[2:]:

@@ -361,7 +361,7 @@ class AgentGroup:
     def _record(self, rows: Array, sol) -> None:
         for r, s in zip(rows.tolist(), sol.status, strict=True):
             self._statuses[s] += 1
-            if s != "optimal":
+            if s not in ("optimal", "optimal_inaccurate"):  # a used solve is not a failure
                 a = int(self.owned[r])
                 self._failed[a] = self._failed.get(a, 0) + 1
         for words in sol.attempt_statuses:

@@ -190,7 +190,7 @@ class DecentralizedMPC:
     worst word of its solves by :data:`SEVERITY`), ``agent_statuses`` (counts over all agent
     solves, each the status of the attempt it used), ``attempt_statuses`` (counts over every
     attempt of those solves, retries included), ``failed_agents`` (agent -> failed
-    solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
+    solves: none usable), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
     ``agent_share_median`` (median wall time per agent solve as an amortised share: a batched
