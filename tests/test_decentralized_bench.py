@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
 from pypdf import PdfReader
 
 from trajopt import bench, bench_decentralized, report
+from trajopt.controllers.decentralized import register_agent_solver, unregister_agent_solver
+from trajopt.controllers.decentralized.solvers import ClarabelAgents
 from trajopt.provenance import code_fingerprint
 from trajopt.report import Document, Section
 from trajopt.report.sections import scale
@@ -41,6 +44,49 @@ def test_block_has_the_agent_solve_beside_the_central_step(tiny_block):
         d["agent_speedup_vs_central"], d["central_fast_median_s"] / d["agent_median_s"]
     )
     assert len(a["central_times_s"]) == len(a["team_times_s"]) == 3
+    # the solve alone: one per agent and state; the share: of batches of >= 1 problems
+    assert len(a["agent_alone_times_s"]) == 7 * 3
+    assert d["agent_median_s"] == float(np.median(a["agent_alone_times_s"]))
+    assert d["agent_share_median_s"] > 0 and d["agent_share_batch"] >= 1
+    assert math.isclose(
+        d["agent_share_speedup_vs_central"],
+        d["central_fast_median_s"] / d["agent_share_median_s"],
+    )
+
+
+class _Batched(ClarabelAgents):
+    """A stand-in for a batched solver: every call costs at least SLEEP seconds whatever its
+    batch, and reports each agent's share of the call (call time / batch), as the IPM does."""
+
+    SLEEP = 0.05
+    sizes: list[int] = []
+
+    def solve(self, prog, agents, select, settings):
+        t = time.perf_counter()
+        time.sleep(self.SLEEP)
+        out = super().solve(prog, agents, select, settings)
+        _Batched.sizes.append(len(select))
+        out.batch[:] = len(select)
+        out.wall_time[:] = (time.perf_counter() - t) / len(select)
+        return out
+
+
+def test_agent_median_is_a_solve_alone_not_a_share_of_a_batch():
+    """``agent_median_s`` is one agent's program solved alone (a batch of one: it costs at least
+    the call's fixed SLEEP), and the amortised share of the batched calls is reported beside
+    it, named as such, with its batch size."""
+    register_agent_solver("batched-stand-in", _Batched)
+    _Batched.sizes = []
+    try:
+        a = bench_decentralized.bench_agent(states=1, horizon=2, solver="batched-stand-in")
+    finally:
+        unregister_agent_solver("batched-stand-in")
+    alone = a["agent_alone_times_s"]
+    # the 7 solves after the last step are batches of one
+    assert len(alone) == 7 * 2 and _Batched.sizes[-7:] == [1] * 7
+    assert min(alone) >= _Batched.SLEEP and a["agent_median_s"] >= _Batched.SLEEP
+    assert a["agent_share_batch"] > 1  # Gauss-Seidel colour classes of several agents
+    assert a["agent_median_s"] == float(np.median(alone))
 
 
 def test_block_scaling_rows_and_exponent(tiny_block):
@@ -61,6 +107,8 @@ def test_block_convergence_rows_record_a_missed_budget(tiny_block):
     assert row["agents"] == 7 and row["budget"] == 3 and row["scenario"] == "paper-rigid"
     assert row["central_steps"] is None and row["decentralized_steps"] is None
     assert row["central_final_error"] > 1e-6 and row["decentralized_final_error"] > 1e-6
+    assert row["central_stop_reason"] == row["decentralized_stop_reason"] == "steps"
+    assert row["central_steps_run"] == row["decentralized_steps_run"] == 3
     assert row["steps_ratio"] is None
 
 
@@ -116,6 +164,13 @@ def _synthetic_result() -> dict:
          "central_steps": None, "decentralized_steps": 302, "steps_ratio": None,
          "central_final_error": 48.0, "decentralized_final_error": 9e-7,
          "central_step_median_s": 0.05, "decentralized_step_median_s": 0.6},
+        {"scenario": "sparse-rigid-100", "agents": 100, "horizon": 3, "budget": 400,
+         "central_steps": 150, "decentralized_steps": None, "steps_ratio": None,
+         "central_final_error": 9e-7, "decentralized_final_error": 3.5,
+         "central_stop_reason": "converged", "central_steps_run": 150,
+         "decentralized_stop_reason": "collision: agents 4 and 9 at step 57",
+         "decentralized_steps_run": 57,
+         "central_step_median_s": 0.1, "decentralized_step_median_s": 0.9},
     ]  # fmt: skip
     return {
         "level": "quick",
@@ -127,6 +182,8 @@ def _synthetic_result() -> dict:
             "scaling": dec,
             "convergence": conv,
             "agent_median_s": 0.004,
+            "agent_share_median_s": 0.0025,
+            "agent_share_batch": 3.0,
             "central_fast_median_s": 0.08,
             "options": {},
         },
@@ -145,11 +202,18 @@ def test_scale_section_shows_the_fitted_exponents_and_steps(tmp_path):
     assert "Numbers from bench.json" in text
     assert "N^1.40" in text and "N^0.90" in text, text
     assert "> 400 (4.8e+01)" in text and "302" in text
+    # a run the simulator stopped early shows why, not "> budget"
+    assert "stopped at step 57: collision (3.5e+00)" in text, text
+    # both agent figures, each named: the solve alone and the share of a batched call
+    assert "solved alone took 4 ms (median) against 80 ms" in text, text
+    assert "amortised share of a call was 2.5 ms" in text and "the 3 problems it" in text
+    assert "> 400 (3.5e+00)" not in text
     summary = json.loads((tmp_path / "report-summary.json").read_text())
     res = summary["documents"]["s.pdf"]["sections"][0]["result"]
     assert res["fits"]["central"]["points"] == 4  # the H = 5 row is not fitted
     assert abs(res["fits"]["decentralized"]["exponent"] - 0.9) < 1e-9
     assert res["convergence"][1]["central_steps"] is None
+    assert res["convergence"][2]["decentralized_stop_reason"].startswith("collision")
 
 
 def test_table_lines_show_the_block(tiny_block):
@@ -158,7 +222,37 @@ def test_table_lines_show_the_block(tiny_block):
     lines = bench_decentralized.format_lines(tiny_block)
     text = "\n".join(lines)
     assert lines[0].startswith("DecentralizedMPC (tiny), 7 agents, H = 2")
-    assert "one agent's solve" in text and "target <= 5 ms" in text
+    assert "one agent's solve, alone" in text and "target <= 5 ms" in text
+    assert "agent's share of a batched call" in text and "problems solved together" in text
     rows = [ln.split() for ln in lines if ln.split()[:2] in (["7", "2"], ["10", "2"])]
     assert [r[0] for r in rows] == ["7", "10"]
     assert f"{tiny_block['scaling_exponent']:.2f}" in text
+
+
+def _stub_block(monkeypatch, horizon: int) -> dict:
+    """The block at a level with one 1000-agent row, its measurements stubbed (each row's
+    median 0.5 s): what the block makes of the rows, not a measurement."""
+    level = {"agents": (1000,), "steps": 1, "states": 1, "budget_s": 60.0, "convergence": ()}
+    monkeypatch.setitem(bench_decentralized.LEVELS, "stub", level)
+    agent = {"agent_median_s": 1e-3, "agent_solver_median_s": 1e-3, "central_fast_median_s": 1e-2,
+             "agent_speedup_vs_central": 10.0, "agents": 7, "horizon": horizon, "states": 1,
+             "team_step_median_s": 1e-2}  # fmt: skip
+    monkeypatch.setattr(bench_decentralized, "bench_agent", lambda *a, **k: dict(agent))
+    row = {"median_s": 0.5, "cpu_median_s": 0.5, "peak_memory_mb": 1.0, "statuses": ["optimal"]}
+    monkeypatch.setattr(
+        bench_decentralized,
+        "scaling_case",
+        lambda n, h, steps, **o: {"agents": n, "horizon": h, **row},
+    )
+    return bench_decentralized.bench_decentralized("stub", horizon=horizon)
+
+
+@pytest.mark.parametrize("horizon, expect", [(4, None), (10, 0.5)])
+def test_the_1000_agent_figure_is_the_h10_row_only(monkeypatch, horizon, expect):
+    """``n1000_h10_s`` and its printed "H = 10" line come from a 1000-agent row at H = 10 only:
+    a 1000-agent row at another horizon is not reported as H = 10."""
+    d = _stub_block(monkeypatch, horizon)
+    assert d["scaling"][0]["agents"] == 1000 and d["scaling"][0]["horizon"] == horizon
+    assert d["n1000_h10_s"] == expect
+    line = next(ln for ln in bench_decentralized.format_lines(d) if "1000 agents" in ln)
+    assert ("not run" in line) == (expect is None), line

@@ -46,6 +46,32 @@ Array = np.ndarray
 
 COORDINATIONS = ("jacobi", "gauss-seidel")
 SQRT3 = float(np.sqrt(3.0))
+#: Agent-solve statuses from best to worst: a step's status is the worst word of its solves
+#: (a failure ranks above an inaccurate optimum; a word not listed ranks worst).
+SEVERITY = (
+    "optimal",
+    "optimal_inaccurate",
+    "user_limit",
+    "infeasible_inaccurate",
+    "unbounded_inaccurate",
+    "infeasible",
+    "unbounded",
+    "solver_error",
+)
+
+
+def worst_status(words) -> str:
+    """The worst of the statuses ``words`` by :data:`SEVERITY` (``"optimal"`` for none).
+
+    Examples
+    --------
+    >>> worst_status(["optimal", "solver_error", "optimal_inaccurate"])
+    'solver_error'
+    >>> worst_status([])
+    'optimal'
+    """
+    rank = {w: k for k, w in enumerate(SEVERITY)}
+    return max(words, key=lambda w: rank.get(w, len(SEVERITY)), default="optimal")
 
 
 def partition_agents(points: Array, parts: int) -> list[Array]:
@@ -160,17 +186,22 @@ class DecentralizedMPC:
 
     Notes
     -----
-    Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was),
-    ``agent_statuses`` (counts over all agent solves), ``failed_agents`` (agent -> failed
-    solves), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
+    Per-step ``info``: ``status`` ("optimal" when every agent solve of the step was, else the
+    worst word of its solves by :data:`SEVERITY`), ``agent_statuses`` (counts over all agent
+    solves, each the status of the attempt it used), ``attempt_statuses`` (counts over every
+    attempt of those solves, retries included), ``failed_agents`` (agent -> failed
+    solves: none usable), ``fallback_agents`` (agents that applied their shifted plan), ``sweeps``,
     ``rounds``, ``iterations`` (median interior-point iterations of an agent solve),
     ``solver_time`` (total inside the solver), ``agent_solve_time`` (its mean per agent solve),
-    ``agent_wall_median`` and ``agent_wall_total`` (wall time of the agent solves: the solver
-    call and its data hand-over), ``guarded_pairs`` (pairs whose rows can bind),
-    ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs`` (agent-pair slots the
-    programs held at the end, two per pair in both programs), ``pair_activations`` (slots added
-    after a violation), ``wall_time``, ``cpu_time`` (this process's CPU time of the step, every
-    thread: on a shared machine it measures the work where the wall time measures the load).
+    ``agent_share_median`` (median wall time per agent solve as an amortised share: a batched
+    solver's call time divided by the problems it solved together, not one agent's solve alone),
+    ``agent_batch_median`` (median problems per such call), ``agent_wall_total`` (total wall time
+    of the agent solves: the solver calls and their data hand-over), ``guarded_pairs`` (pairs
+    whose rows can bind), ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs``
+    (agent-pair slots the programs held at the end, two per pair in both programs),
+    ``pair_activations`` (slots added after a violation), ``wall_time``, ``cpu_time`` (this
+    process's CPU time of the step, every thread: on a shared machine it measures the work where
+    the wall time measures the load).
 
     Examples
     --------
@@ -439,10 +470,12 @@ class DecentralizedMPC:
         v = np.empty((n, 3))
         w = np.empty((n, 3))
         statuses: Counter = Counter()
+        attempt_statuses: Counter = Counter()
         failed: dict[int, int] = {}
         fallback: list[int] = []
         iters: list[int] = []
         walls: list[float] = []
+        batches: list[int] = []
         solver_time = 0.0
         in_programs = activations = 0
         plan_p = np.empty((H, n, 3))
@@ -451,19 +484,21 @@ class DecentralizedMPC:
             v[ids], w[ids] = f["v"], f["w"]
             plan_p[:, ids], plan_X[:, ids] = f["plan_p"], f["plan_X"]
             statuses.update(f["statuses"])
+            attempt_statuses.update(f["attempt_statuses"])
             failed.update(f["failed"])
             fallback += f["fallback"]
             iters += f["iterations"]
             walls += f["walls"]
+            batches += f["batches"]
             solver_time += f["solve_time"]
             in_programs += f["pairs_in_programs"]
             activations += f["activations"]
         self.plan = {"p": plan_p, "X": plan_X}
-        bad = sorted(s for s in statuses if s != "optimal")
         solves = sum(statuses.values())
         info: dict[str, Any] = {
-            "status": "optimal" if not bad else bad[0],
+            "status": worst_status(sorted(statuses)),
             "agent_statuses": dict(statuses),
+            "attempt_statuses": dict(attempt_statuses),
             "failed_agents": {int(a): int(c) for a, c in sorted(failed.items())},
             "fallback_agents": sorted(int(a) for a in fallback),
             "sweeps": self.sweeps,
@@ -471,7 +506,8 @@ class DecentralizedMPC:
             "iterations": float(np.median(iters)) if iters else -1,
             "solver_time": solver_time,
             "agent_solve_time": solver_time / max(1, solves),
-            "agent_wall_median": float(np.median(walls)) if walls else None,
+            "agent_share_median": float(np.median(walls)) if walls else None,
+            "agent_batch_median": float(np.median(batches)) if batches else None,
             "agent_wall_total": float(np.sum(walls)),
             "guarded_pairs": int(len(self.last_step["pairs"])),
             "separation_radius": float(self.last_step["r"]),
@@ -506,4 +542,12 @@ def slots_of(n: int, pairs: Array) -> tuple[Array, Array]:
     return partner, used
 
 
-__all__ = ["COORDINATIONS", "DecentralizedMPC", "colour_classes", "partition_agents", "slots_of"]
+__all__ = [
+    "COORDINATIONS",
+    "SEVERITY",
+    "DecentralizedMPC",
+    "colour_classes",
+    "partition_agents",
+    "slots_of",
+    "worst_status",
+]
