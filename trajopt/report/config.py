@@ -52,7 +52,7 @@ class ReportConfig:
     seed: int = 0
     steps: int = 300
     horizon: int = 10
-    controllers: tuple[str, ...] = ("greedy", "mpc", "ipopt", "gradient", "lqr")
+    controllers: tuple[str, ...] = ("greedy", "mpc", "dmpc", "ipopt", "gradient", "lqr")
     lemma_instances: int = 200
     stop_tol: float | None = 1e-10
     progress: bool = True
