@@ -387,6 +387,29 @@ class _Layouts:
         return out
 
 
+def _record_attempt(
+    out: BatchSolution,
+    pos: int,
+    attempt: int,
+    status: str,
+    word: str,
+    iterations: int,
+    solved: bool = True,
+) -> bool:
+    """Record attempt ``attempt`` (1-based) of agent ``pos``; whether its solution is to be used
+    (the caller stores it): the first usable attempt is kept and an ``optimal`` one replaces it
+    (``solved=False``: the attempt has no solution). Status, solver word and iterations are those
+    of the used attempt, else of the last (:class:`BatchSolution`)."""
+    out.attempt_statuses[pos].append(status)
+    use = solved and status in USABLE and (status == "optimal" or not out.used_attempt[pos])
+    if use:
+        out.used_attempt[pos] = attempt
+    if out.used_attempt[pos] in (0, attempt):
+        out.status[pos], out.solver_word[pos] = status, word
+        out.iterations[pos] = iterations
+    return use
+
+
 def _empty_solution(prog: StagePrograms, n: int) -> BatchSolution:
     H, nu = prog.horizon, prog.B.shape[-1]
     return BatchSolution(
@@ -482,15 +505,10 @@ class ClarabelAgents:
                         self._solvers.pop(a, None)
                         held, sol, word = None, None, "SolverError"
                     status = STATUS_MAP.get(word, "solver_error")
-                    out.attempt_statuses[pos].append(status)
-                    usable = status in USABLE and sol is not None
-                    if usable and (status == "optimal" or not out.used_attempt[pos]):
+                    iters = -1 if sol is None else int(sol.iterations)
+                    if _record_attempt(out, pos, n_att, status, word, iters, sol is not None):
                         x, u = lay.unpack(np.asarray(sol.x), prog.x0[rows[j]], pad_nu)
                         out.x[pos], out.u[pos] = x, u
-                        out.used_attempt[pos] = n_att
-                    if out.used_attempt[pos] in (0, n_att):  # the used attempt, else the last
-                        out.status[pos], out.solver_word[pos] = status, word
-                        out.iterations[pos] = -1 if sol is None else int(sol.iterations)
                     if status == "optimal":
                         break
                 out.attempts[pos] = len(out.attempt_statuses[pos])
@@ -677,16 +695,11 @@ class IpmAgents:
             for j, pos in enumerate(rows[todo].tolist()):
                 word = sol.status[j]
                 status = IPM_STATUS.get(word, "solver_error")
-                out.attempt_statuses[pos].append(status)
                 out.attempts[pos] += 1
                 out.solve_time[pos] += share
                 out.wall_time[pos] += share
-                if status in USABLE and (status == "optimal" or not out.used_attempt[pos]):
+                if _record_attempt(out, pos, n_att, status, word, int(sol.iterations[j])):
                     out.x[pos], out.u[pos, :, :nu] = sol.x[j], sol.u[j]
-                    out.used_attempt[pos] = n_att
-                if out.used_attempt[pos] in (0, n_att):  # the used attempt, else the last
-                    out.status[pos], out.solver_word[pos] = status, word
-                    out.iterations[pos] = int(sol.iterations[j])
             todo = todo[[out.status[p] != "optimal" for p in rows[todo].tolist()]]
 
 
