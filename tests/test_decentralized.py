@@ -509,6 +509,25 @@ def test_lazy_pairs_give_the_answers_of_the_programs_with_every_pair():
     assert (gap >= ds * (1 - 1e-6)).all()
 
 
+def test_a_violation_left_after_the_last_re_solve_is_recorded(monkeypatch):
+    """Every row lazy (none in the first programs): on paper_rigid(0) an agent's answer breaks a
+    row it did not have within 8 steps; with the default re-solves that row is activated and no
+    agent is left unresolved, with none allowed (``MAX_ACTIVATIONS = 0``) the step names the
+    agents whose kept answers break a row in ``unresolved_agents``."""
+    from trajopt.controllers.decentralized import group
+
+    monkeypatch.setattr(group, "NEAR_BINDING", -np.inf)
+    sc = S.paper_rigid(0)
+    full = simulate(sc, DecentralizedMPC(horizon=3, sweeps=1, coordination="jacobi"), steps=8)
+    assert sum(i["pair_activations"] for i in full.info) > 0
+    assert all(i["unresolved_agents"] == [] for i in full.info)
+    monkeypatch.setattr(group, "MAX_ACTIVATIONS", 0)
+    none = simulate(sc, DecentralizedMPC(horizon=3, sweeps=1, coordination="jacobi"), steps=8)
+    assert all(i["pair_activations"] == 0 for i in none.info)
+    named = [a for i in none.info for a in i["unresolved_agents"]]
+    assert named and set(named) <= set(range(sc.n))
+
+
 # --------------------------------------------------------------------------- the batched IPM
 def test_ipm_agents_give_the_clarabel_agents_answers(step7):
     """trajopt.solvers' batched interior-point method on the same 7 agent programs (one batch):

@@ -45,6 +45,9 @@ from trajopt.lie import vee
 
 Array = np.ndarray
 SQRT3 = float(np.sqrt(3.0))
+#: A candidate row starts in a program when its nominal gap is within this many ``eps v_max``
+#: of binding: how far two agents close in one step at full speed (``2 sqrt3 eps v_max``).
+NEAR_BINDING = 2.0 * SQRT3
 #: Re-solves of one agent per round for separation rows its solution violated.
 MAX_ACTIVATIONS = 4
 
@@ -212,7 +215,7 @@ class AgentGroup:
             gap = np.einsum(
                 "bqka,bqka->bqk", dirs, own_P[:, None, 1:] - np.swapaxes(Pn, 0, 1)[part][:, :, 1:]
             )
-            near = (gap - radius[..., None]).min(axis=-1) < 2.0 * lim.eps * SQRT3 * lim.v_max
+            near = (gap - radius[..., None]).min(axis=-1) < NEAR_BINDING * lim.eps * lim.v_max
             keys = self.owned[:, None] * sp.n + glob
             active = used & (near | np.isin(keys, self._kept_pairs))
         else:
@@ -242,6 +245,7 @@ class AgentGroup:
         self._batches: list[int] = []
         self._solve_time = 0.0
         self._activations = 0
+        self._unresolved: set[int] = set()
         self.solver.new_step()
         self._boundary = None if boundary is None else np.asarray(boundary, dtype=np.int64)
         return self.iterates(self._boundary)
@@ -320,7 +324,8 @@ class AgentGroup:
         An agent whose solution violates a candidate separation row that is not in its program
         gets that row and solves again (at most :data:`MAX_ACTIVATIONS` times): its final
         answer then meets every candidate row, so it is also the optimum of the program with
-        all of them."""
+        all of them. An agent still violating one after the last re-solve keeps that answer
+        and is recorded (``unresolved`` in :meth:`finish`)."""
         own = self.iterates()
         p_it = np.concatenate([own["p"], halo_p], axis=1)
         X_it = np.concatenate([own["X"], halo_X], axis=1)
@@ -341,11 +346,14 @@ class AgentGroup:
             if us.shape[-1] != sol.u.shape[-1]:  # the programs grew slots
                 us = np.pad(us, [(0, 0), (0, 0), (0, sol.u.shape[-1] - us.shape[-1])])
             xs[todo], us[todo], good[todo] = sol.x, sol.u, ok
-            if not self.spec.lazy_pairs or attempt == MAX_ACTIVATIONS:
+            if not self.spec.lazy_pairs:
                 break
             viol = self._violated(rows[todo[ok]], sol.x[ok], p_it)
             again = todo[ok][viol.any(axis=1)]
             if not len(again):
+                break
+            if attempt == MAX_ACTIVATIONS:  # kept, but its plan breaks a row it never had
+                self._unresolved.update(self.owned[rows[again]].tolist())
                 break
             self._activate(rows[again], viol[viol.any(axis=1)])
             self._hold(p_it, X_it)
@@ -421,6 +429,7 @@ class AgentGroup:
             "batches": self._batches,
             "pairs_in_programs": int(self._active.sum()),
             "activations": self._activations,
+            "unresolved": sorted(self._unresolved),
         }
 
     def program(self):

@@ -199,7 +199,9 @@ class DecentralizedMPC:
     of the agent solves: the solver calls and their data hand-over), ``guarded_pairs`` (pairs
     whose rows can bind), ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs``
     (agent-pair slots the programs held at the end, two per pair in both programs),
-    ``pair_activations`` (slots added after a violation), ``wall_time``, ``cpu_time`` (this
+    ``pair_activations`` (slots added after a violation), ``unresolved_agents`` (agents whose
+    kept answer still violates a guarded pair's row after the last re-solve,
+    :data:`~.group.MAX_ACTIVATIONS`), ``wall_time``, ``cpu_time`` (this
     process's CPU time of the step, every thread: on a shared machine it measures the work where
     the wall time measures the load).
 
@@ -473,6 +475,7 @@ class DecentralizedMPC:
         attempt_statuses: Counter = Counter()
         failed: dict[int, int] = {}
         fallback: list[int] = []
+        unresolved: list[int] = []
         iters: list[int] = []
         walls: list[float] = []
         batches: list[int] = []
@@ -487,6 +490,7 @@ class DecentralizedMPC:
             attempt_statuses.update(f["attempt_statuses"])
             failed.update(f["failed"])
             fallback += f["fallback"]
+            unresolved += f["unresolved"]
             iters += f["iterations"]
             walls += f["walls"]
             batches += f["batches"]
@@ -513,6 +517,7 @@ class DecentralizedMPC:
             "separation_radius": float(self.last_step["r"]),
             "pair_rows_in_programs": in_programs,
             "pair_activations": activations,
+            "unresolved_agents": sorted(int(a) for a in unresolved),
         }
         return v, w, info
 
