@@ -275,11 +275,12 @@ class AgentGroup:
             self._slot_dirs[rows], self._slot_used[rows], self._slot_radius[rows],
         )  # fmt: skip
 
-    def _hold(self, p_it: Array, X_it: Array) -> None:
-        """The data of the programs that depend on the held iterates of the local agents."""
+    def _hold(self, p_it: Array, X_it: Array, rows: Array | None = None) -> None:
+        """The data of the programs ``rows`` (all by default) that depend on the held iterates
+        of the local agents."""
         set_sweep_data(
             self._prog, self.spec.limits, self._Rb, self._vb, self._bt, self._slot_dirs,
-            self._slot_used, self._slot_part, self._slot_radius, p_it, X_it,
+            self._slot_used, self._slot_part, self._slot_radius, p_it, X_it, rows,
         )  # fmt: skip
 
     def _violated(self, rows: Array, x: Array, p_it: Array) -> Array:
@@ -326,13 +327,13 @@ class AgentGroup:
         answer then meets every candidate row, so it is also the optimum of the program with
         all of them. An agent still violating one after the last re-solve keeps that answer
         and is recorded (``unresolved`` in :meth:`finish`)."""
-        own = self.iterates()
-        p_it = np.concatenate([own["p"], halo_p], axis=1)
-        X_it = np.concatenate([own["X"], halo_X], axis=1)
-        self._hold(p_it, X_it)
         rows = np.arange(len(self.owned)) if select is None else np.asarray(select, np.int64)
         if not len(rows):
             return self.iterates(self._boundary)
+        own = self.iterates()
+        p_it = np.concatenate([own["p"], halo_p], axis=1)
+        X_it = np.concatenate([own["X"], halo_X], axis=1)
+        self._hold(p_it, X_it, None if select is None else rows)
         H = self.spec.horizon
         nx, nu = self._x.shape[-1], self._u.shape[-1]
         xs = np.full((len(rows), H + 1, nx), np.nan)
@@ -356,7 +357,7 @@ class AgentGroup:
                 self._unresolved.update(self.owned[rows[again]].tolist())
                 break
             self._activate(rows[again], viol[viol.any(axis=1)])
-            self._hold(p_it, X_it)
+            self._hold(p_it, X_it, rows[again])
             todo = again
         upd = rows[good]
         if self._u.shape[-1] != us.shape[-1]:

@@ -213,11 +213,21 @@ class BearingTerms:
     inc_out: sp.csr_matrix  # (n_owned, m_out)
     inc_in: sp.csr_matrix  # (n_owned, m_in)
 
-    def linear(self, p_it: Array, X_it: Array) -> tuple[Array, Array]:
-        """``q (n_owned, H, 12)`` and ``const (n_owned,)`` with the neighbours' iterates
-        ``p_it (H, n_local, 3)``, ``X_it (H, n_local, 3, 3)`` held (stages 1..H)."""
-        H, no = self.H, self.n_owned
+    def linear(
+        self, p_it: Array, X_it: Array, rows: NDArray[np.int_] | None = None
+    ) -> tuple[Array, Array]:
+        """``q (b, H, 12)`` and ``const (b,)`` of the owned agents ``rows`` (all by default,
+        ``b = n_owned``) with the neighbours' iterates ``p_it (H, n_local, 3)``, ``X_it (H,
+        n_local, 3, 3)`` held (stages 1..H); only the edges touching ``rows`` are evaluated."""
+        H = self.H
+        inc_out, inc_in, D_out, D_in = self.inc_out, self.inc_in, self.D_out, self.D_in
         oe, ie = self.out_e, self.in_e
+        if rows is not None:
+            inc_out, inc_in = inc_out[rows], inc_in[rows]
+            eo, ei = np.unique(inc_out.indices), np.unique(inc_in.indices)
+            inc_out, inc_in = inc_out[:, eo], inc_in[:, ei]
+            oe, ie, D_out, D_in = oe[eo], ie[ei], D_out[:, eo], D_in[:, ei]
+        no = inc_out.shape[0]
         c_out = self.r[:, oe] + _mv(self.J[:, oe], p_it[:, self.tails[oe]])
         hi = self.heads[ie]
         c_in = (
@@ -225,13 +235,14 @@ class BearingTerms:
             - _mv(self.J[:, ie], p_it[:, hi])
             - _mv(self.K[:, ie], X_it[:, hi].reshape(H, -1, 9))
         )
-        g_out = np.swapaxes(_mv(np.swapaxes(self.D_out, -1, -2), c_out), 0, 1)
-        g_in = np.swapaxes(_mv(np.swapaxes(self.D_in, -1, -2), c_in), 0, 1)
+        g_out = np.swapaxes(_mv(np.swapaxes(D_out, -1, -2), c_out), 0, 1)
+        g_in = np.swapaxes(_mv(np.swapaxes(D_in, -1, -2), c_in), 0, 1)
         g_out, g_in = g_out.reshape(len(oe), -1), g_in.reshape(len(ie), -1)
-        q = self.lin - (self.inc_out @ g_out + self.inc_in @ g_in).reshape(no, H, NX)
+        lin = self.lin if rows is None else self.lin[rows]
+        q = lin - (inc_out @ g_out + inc_in @ g_in).reshape(no, H, NX)
         cc_out = 0.5 * np.einsum("kea,kea->e", c_out, c_out)
         cc_in = 0.5 * np.einsum("kea,kea->e", c_in, c_in)
-        const = self.inc_out @ cc_out + self.inc_in @ cc_in
+        const = inc_out @ cc_out + inc_in @ cc_in
         return q, np.asarray(const, dtype=float).reshape(no)
 
 
@@ -502,27 +513,32 @@ def set_sweep_data(
     slot_radius: Array,
     p_it: Array,
     X_it: Array,
+    rows: NDArray[np.int_] | None = None,
 ) -> None:
     """Write the data that depend on the neighbours' iterates into ``prog`` (in place): the
     linear cost and constant of the bearing terms and the separation rows' lower bounds
     ``r_ij + g'p_j(k+1) + eps g'Rbar_k vbar_k`` (``slot_radius (B, q)``: ``r_ij``).
 
     ``p_it (H, n_local, 3)``, ``X_it (H, n_local, 3, 3)``: the local agents' iterates (stages
-    1..H); ``slot_partner (B, q)`` local indices (any value where unused).
+    1..H); ``slot_partner (B, q)`` local indices (any value where unused). Only the programs
+    ``rows`` are written (all by default): the agents about to solve.
     """
-    q, const = bearing.linear(p_it, X_it)
-    prog.q[:, 1:] = q
-    prog.const[:] = const
+    sel = slice(None) if rows is None else np.asarray(rows, dtype=np.int64)
+    q, const = bearing.linear(p_it, X_it, None if rows is None else sel)
+    prog.q[sel, 1:] = q
+    prog.const[sel] = const
     nq = slot_dirs.shape[1]
     if not nq:
         return
     H = prog.horizon
-    g = np.swapaxes(slot_dirs, 1, 2)  # (B, H, q, 3)
-    pj = np.swapaxes(p_it[:, slot_partner], 0, 1)  # (B, H, q, 3): partner at stage k + 1
-    gRv = np.einsum("bkqa,bkac,bkc->bkq", g, Rn[:, :-1], vbar)
-    low = slot_radius[:, None, :] + np.einsum("bkqa,bkqa->bkq", g, pj) + lim.eps * gRv
+    g = np.swapaxes(slot_dirs[sel], 1, 2)  # (b, H, q, 3)
+    pj = np.swapaxes(p_it[:, slot_partner[sel]], 0, 1)  # (b, H, q, 3): partner at stage k + 1
+    gRv = np.einsum("bkqa,bkac,bkc->bkq", g, Rn[sel, :-1], vbar[sel])
+    low = slot_radius[sel][:, None, :] + np.einsum("bkqa,bkqa->bkq", g, pj) + lim.eps * gRv
     rs = NC0 + 2 * np.arange(nq)
-    prog.lo[:, :H, rs] = np.where(slot_used[:, None, :], low, 0.0)
+    lo = prog.lo[sel]
+    lo[:, :H, rs] = np.where(slot_used[sel][:, None, :], low, 0.0)
+    prog.lo[sel] = lo
 
 
 # ---------------------------------------------------------------------------- points
