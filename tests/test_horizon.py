@@ -13,11 +13,13 @@ import pytest
 
 from trajopt import scenario as S
 from trajopt.controllers.convex import ConvexMPC
+from trajopt.controllers.convex.model import separation_slack
 from trajopt.controllers.horizon import (
     DEFAULT_SHAPE,
     DEFAULT_TRANSIT,
     HorizonProblem,
     SeparationRule,
+    reachable_pairs,
 )
 from trajopt.controllers.ipopt import IpoptMPC, rollout
 from trajopt.errors import InputError
@@ -190,3 +192,71 @@ def test_scaled_scenario_keeps_the_same_rule():
     a, b = HorizonProblem(sc, 2), HorizonProblem(big, 2)
     x = sc.positions + 0.1
     np.testing.assert_allclose(b.radii(k * x), k * a.radii(x), rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- reachable pairs
+@pytest.mark.parametrize("seed", range(4))
+def test_reachable_pairs_leave_out_only_pairs_whose_rows_cannot_bind(seed):
+    """Every pair left out stays farther than ``r`` apart at every stage 1..H for any positions
+    in the two trust boxes (the nearest points of two boxes, checked by brute force over all
+    pairs) when the nominal moves at most ``eps sqrt3 v_max`` per step; and the k-d tree
+    candidates miss no pair of the all-pairs rule."""
+    rng = np.random.default_rng(seed)
+    n, H, eps, v_max, r = 40, 5, 0.1, 1.0, 0.3
+    P = np.empty((H + 1, n, 3))
+    P[0] = 4.0 * rng.random((n, 3))
+    for k in range(H):
+        P[k + 1] = P[k] + eps * v_max * rng.uniform(-1.0, 1.0, (n, 3))
+    rho = 0.2 * rng.random(n)
+    got = {tuple(p) for p in reachable_pairs(P, rho, P[0], r, eps, v_max).tolist()}
+    sqrt3 = np.sqrt(3.0)
+    iu = np.triu_indices(n, 1)
+    d = np.linalg.norm(P[:, iu[0]] - P[:, iu[1]], axis=-1)  # (H+1, pairs)
+    rule = d[:H].min(axis=0) < r + sqrt3 * (rho[iu[0]] + rho[iu[1]]) + 2 * eps * sqrt3 * v_max
+    assert got == {(int(i), int(j)) for i, j in zip(iu[0][rule], iu[1][rule], strict=True)}
+    # a box of half-width rho per coordinate reaches sqrt3 rho from its centre
+    closest = d[1:] - sqrt3 * (rho[iu[0]] + rho[iu[1]])
+    left_out = ~rule
+    assert left_out.any() and (closest[:, left_out] >= r).all()
+    assert 0 < len(got) < len(iu[0])
+
+
+def test_reachable_guard_drops_only_redundant_rows():
+    """ConvexMPC with ``guard="reachable"`` on a 12-agent team (where (H) guards all 66 pairs)
+    keeps fewer pairs on the first step, and its plan is optimal for the all-pairs program:
+    the left-out rows hold there with zero slack and its objective in that program equals the
+    all-pairs optimum to 1e-7."""
+    sc, _ = S.sparse_rigid(12, seed=1)
+    st = State(positions=sc.positions, rotations=sc.rotations, k=0)
+    a, b = ConvexMPC(horizon=5), ConvexMPC(horizon=5, guard="reachable")
+    a.reset(sc)
+    b.reset(sc)
+    _, _, ia = a.step(st)
+    _, _, ib = b.step(st)
+    assert ib["guarded_pairs"] < ia["guarded_pairs"] == 66
+    assert ia["status"] == ib["status"] == "optimal"
+    plan = dataclasses.replace(b.plan, sigma=None)  # the least slacks of a's 66 rows
+    slack = separation_slack(a.program.data, a.program.spec.pairs, plan.p)
+    assert float(np.max(slack)) <= 1e-9
+    v = a.program.violations(plan)
+    assert max(v["equality"], v["inequality"], v["psd"]) <= 1e-7, v
+    fa, fb = ia["objective"], a.program.objective(plan)
+    assert abs(fb - fa) <= 1e-7 * max(1.0, abs(fa)), (fa, fb)
+
+
+def test_reachable_guard_keeps_unmeasured_pairs_in_the_program():
+    """Beyond 20 agents (H) guards the measured pairs only; ``guard="reachable"`` also guards
+    every unmeasured pair that can come within its radius, and keeps every pair apart."""
+    sc, _ = S.sparse_rigid(30, seed=0)
+    c = ConvexMPC(horizon=3, guard="reachable")
+    tr = simulate(sc, c, steps=12)
+    measured = {tuple(sorted(e)) for e in np.asarray(sc.edges).tolist()}
+    pairs = {tuple(p) for p in np.asarray(c.program.spec.pairs).tolist()}
+    assert pairs - measured  # unmeasured pairs are guarded
+    hp = c.horizon_problem
+    for t in range(tr.n_steps):
+        iu = np.triu_indices(sc.n, 1)
+        d = _pair_dist(tr.positions[t], np.stack(iu, axis=1))
+        r = np.minimum(hp.radius(tr.positions[t]), d)
+        d1 = _pair_dist(tr.positions[t + 1], np.stack(iu, axis=1))
+        assert (d1 >= r * (1 - 1e-6)).all()

@@ -57,6 +57,43 @@ DEFAULT_SHAPE = 0.5
 DEFAULT_DEGENERATE = 0.05
 
 
+def reachable_pairs(
+    P: Array, rho: Array, positions: Array, r: float, eps: float, v_max: float
+) -> NDArray[np.int_]:
+    """The pairs ``(q, 2)``, ``i < j``, whose separation rows can bind in a step's program:
+    those closer than ``r + sqrt3 (rho_i + rho_j) + 2 eps sqrt3 v_max`` at some nominal stage
+    ``0..H-1`` of ``P (H+1, n, 3)``.
+
+    ``rho (n,)`` bounds how far agent i's planned positions stray from its nominal (its widest
+    trust box, per coordinate) and ``r >= r_ij`` is the step's radius; a farther pair's
+    half-space row is implied by the two trust boxes (``docs/formulation.md`` 14.3), so its row
+    changes nothing. Candidates come from ``positions (n, 3)`` within the reach of ``H`` steps
+    at ``v_max`` (a k-d tree: no all-pairs loop).
+
+    Examples
+    --------
+    Two agents 1 apart, one 10 away, nominal at rest:
+
+    >>> p = np.array([[0.0, 0, 0], [1.0, 0, 0], [10.0, 0, 0]])
+    >>> reachable_pairs(np.stack([p] * 3), np.full(3, 0.1), p, 0.3, 0.1, 1.0).tolist()
+    [[0, 1]]
+    """
+    from scipy.spatial import cKDTree
+
+    sqrt3 = float(np.sqrt(3.0))
+    H = P.shape[0] - 1
+    step_reach = 2.0 * eps * sqrt3 * v_max
+    reach = H * step_reach + 2.0 * sqrt3 * float(np.max(rho, initial=0.0)) + r
+    cand = cKDTree(positions).query_pairs(reach, output_type="ndarray")
+    if not len(cand):
+        return np.zeros((0, 2), dtype=np.int64)
+    cand = np.sort(cand, axis=1)
+    i, j = cand[:, 0], cand[:, 1]
+    d = np.linalg.norm(P[:H, i] - P[:H, j], axis=-1).min(axis=0)
+    keep = d < r + sqrt3 * (rho[i] + rho[j]) + step_reach
+    return cand[keep][np.lexsort((cand[keep][:, 1], cand[keep][:, 0]))]
+
+
 def rms_radius(positions: Array) -> float:
     """RMS distance of the agents from their centroid, ``s(x)`` (0 for a single point)."""
     p = np.asarray(positions, dtype=float)
@@ -199,12 +236,13 @@ class HorizonProblem:
             r = min(r, self.rule.shape * self.shape_ratio * rms_radius(positions))
         return float(r)
 
-    def radii(self, positions: Array) -> Array:
-        """``r_ij = min(r(x), |p_i - p_j|)`` per guarded pair at positions ``(n, 3)``: the radii of
-        every stage of the plan made at ``x``."""
-        if not len(self.pairs):
+    def radii(self, positions: Array, pairs: Array | None = None) -> Array:
+        """``r_ij = min(r(x), |p_i - p_j|)`` per guarded pair (or per pair of ``pairs (q, 2)``)
+        at positions ``(n, 3)``: the radii of every stage of the plan made at ``x``."""
+        pairs = self.pairs if pairs is None else np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        if not len(pairs):
             return np.zeros(0)
-        _, d = relative_directions(positions, self.pairs)
+        _, d = relative_directions(positions, pairs)
         return np.minimum(self.radius(positions), d) if self.separated else np.zeros(len(d))
 
     def terminal_weight(self, positions: Array, rotations: Array) -> Array | None:
@@ -318,6 +356,7 @@ __all__ = [
     "HorizonProblem",
     "SeparationRule",
     "describe",
+    "reachable_pairs",
     "rms_radius",
     "target_shape_ratio",
 ]

@@ -46,7 +46,12 @@ from trajopt.controllers.convex.model import (
     step_data,
     tightness,
 )
-from trajopt.controllers.horizon import DEFAULT_TRANSIT, HorizonProblem, SeparationRule
+from trajopt.controllers.horizon import (
+    DEFAULT_TRANSIT,
+    HorizonProblem,
+    SeparationRule,
+    reachable_pairs,
+)
 from trajopt.errors import InputError, recordable_error
 from trajopt.formation import relative_directions
 from trajopt.lift import lift_of
@@ -86,6 +91,8 @@ FAER_MIN_H = 10
 ALIGNMENT_MARGIN = 0.05
 #: Default ``trust_growth``: the trust radius of stage k is k times that of stage 1.
 TRUST_GROWTH = 1.0
+#: The ``guard`` rules: (H)'s guarded pairs, or every pair whose row can bind this step.
+GUARDS = ("horizon", "reachable")
 
 
 def _number(name: str, value: object, low: float, high: float) -> float:
@@ -134,6 +141,14 @@ class ConvexMPC:
         ``gbar^T (p_i - p_j) >= r_ij`` (a lower bound on the distance, so it holds for the
         plant's next state) with an exact penalty, so that the program is always feasible.
         ``0``: the rows only keep pairs from swapping sides.
+    guard : {"horizon", "reachable"}
+        Which pairs get separation rows: ``"horizon"`` (default) the guarded pairs of (H)
+        (every pair up to :data:`~trajopt.formation.ALL_PAIRS_MAX_AGENTS` agents, the measured
+        pairs beyond: two unmeasured agents may then pass through each other); ``"reachable"``
+        every pair whose row can bind this step, measured or not
+        (:func:`~trajopt.controllers.horizon.reachable_pairs` with the widest trust box, the
+        rule of :class:`~trajopt.controllers.decentralized.DecentralizedMPC`), the program
+        rebuilt whenever a step needs a pair it lacks (``docs/formulation.md`` 10.3).
     solver_options : dict, optional
         Extra Clarabel settings (``clarabel.DefaultSettings`` names, e.g. ``max_iter``).
     backend : str
@@ -232,8 +247,12 @@ class ConvexMPC:
         scp_iterations: int = 1,
         scp_tol: float = 1e-6,
         attitude_model: Literal["first_order", "second_order"] = "first_order",
+        guard: Literal["horizon", "reachable"] = "horizon",
     ) -> None:
         self.backend = check_backend(backend)
+        if guard not in GUARDS:
+            raise InputError(f"guard must be one of {GUARDS}, got {guard!r}")
+        self.guard = guard
         if attitude_model not in ATTITUDE_MODELS:
             raise InputError(
                 f"attitude_model must be 'first_order' or 'second_order', got {attitude_model!r}"
@@ -299,13 +318,16 @@ class ConvexMPC:
     def _make_horizon_problem(self, s: Scenario) -> HorizonProblem:
         return HorizonProblem(s, self.horizon, self.terminal, SeparationRule(transit=self.safety))
 
-    def spec(self, s: Scenario, problem: HorizonProblem | None = None) -> ProgramSpec:
-        """The structure of this controller's program on scenario ``s``."""
+    def spec(
+        self, s: Scenario, problem: HorizonProblem | None = None, pairs: Array | None = None
+    ) -> ProgramSpec:
+        """The structure of this controller's program on scenario ``s`` (separation rows on
+        ``pairs``, by default (H)'s guarded pairs)."""
         problem = problem if problem is not None else self._make_horizon_problem(s)
         return ProgramSpec(
             n=s.n,
             edges=s.edges,
-            pairs=problem.pairs,
+            pairs=problem.pairs if pairs is None else pairs,
             horizon=self.horizon,
             eps=s.step,
             W1=s.W1,
@@ -327,16 +349,54 @@ class ConvexMPC:
         """Build the program for ``scenario`` (kept when the structure is unchanged) and clear
         the plan."""
         problem = self._make_horizon_problem(scenario)
-        spec = self.spec(scenario, problem)
+        pairs = None
+        if self.guard == "reachable":  # the pairs of a first step from rest
+            P = np.broadcast_to(scenario.positions, (self.horizon + 1, scenario.n, 3))
+            pairs = self._reachable(scenario, problem, P, scenario.positions)
+        spec = self.spec(scenario, problem, pairs)
         key = spec.key()
         if self.program is None or key != self._key:
             self.program = make_backend(self.backend, spec)
             self._key = key
         self.scenario = scenario
         self.horizon_problem = problem
+        self.rebuilds = 0
         self.plan = None
         self._plan_v = None
         self._plan_w = None
+
+    def _trust(self, positions: Array) -> Array:
+        """The position trust radius of every stage ``(H,)``."""
+        s = self.scenario
+        assert s is not None
+        _, d_now = relative_directions(positions, s.edges)
+        growth = 1.0 + self.trust_growth * np.arange(self.horizon)
+        return self.trust_radius * float(d_now.min()) * growth
+
+    def _reachable(
+        self, s: Scenario, problem: HorizonProblem, P: Array, positions: Array, widen: float = 1.0
+    ) -> Array:
+        """The pairs whose rows can bind with nominal ``P (H+1, n, 3)`` at ``positions`` (trust
+        boxes ``widen`` times the program's)."""
+        self.scenario = s
+        rho = np.full(s.n, widen * float(self._trust(positions)[-1]))
+        r = problem.radius(positions) if problem.separated else 0.0
+        return reachable_pairs(P, rho, positions, r, float(s.step), float(s.v_max))
+
+    def _guard_pairs(self, state: State, P: Array) -> None:
+        """With ``guard="reachable"``: rebuild the program when this step needs a pair it lacks
+        (with the pairs reachable under twice the trust boxes, so that a rebuild lasts)."""
+        s, prog, problem = self.scenario, self.program, self.horizon_problem
+        assert s is not None and prog is not None and problem is not None
+        need = self._reachable(s, problem, P, state.positions)
+        have = {tuple(p) for p in np.asarray(prog.spec.pairs).tolist()}
+        if all(tuple(p) in have for p in need.tolist()):
+            return
+        wide = self._reachable(s, problem, P, state.positions, widen=2.0)
+        spec = self.spec(s, problem, wide)
+        self.program = make_backend(self.backend, spec)
+        self._key = spec.key()
+        self.rebuilds += 1
 
     # ------------------------------------------------------------------ step data
     def _nominal(self, state: State) -> tuple[Array, Array, Array, Array]:
@@ -358,7 +418,6 @@ class ConvexMPC:
         """The numerical data of this step's program (the same for every backend)."""
         s, prog, problem = self.scenario, self.program, self.horizon_problem
         assert s is not None and prog is not None and problem is not None
-        _, d_now = relative_directions(state.positions, s.edges)
         return step_data(
             prog.spec,
             s.desired_bearings,
@@ -366,10 +425,8 @@ class ConvexMPC:
             P,
             R,
             vbar,
-            rho=self.trust_radius
-            * float(d_now.min())
-            * (1.0 + self.trust_growth * np.arange(self.horizon)),
-            dsafe=problem.radii(state.positions),
+            rho=self._trust(state.positions),
+            dsafe=problem.radii(state.positions, prog.spec.pairs),
             terminal_matrix=problem.terminal_weight,
         )
 
@@ -434,6 +491,10 @@ class ConvexMPC:
             raise RuntimeError("ConvexMPC.step called before reset")
         t0 = time.perf_counter()
         P, R, vbar, wbar = self._nominal(state)
+        if self.guard == "reachable":
+            self._guard_pairs(state, P)
+            prog = self.program
+            assert prog is not None
         shifted_v, shifted_w = vbar, wbar
         found: tuple[Attempt, dict[str, Any], StepData] | None = None
         iterations, solver_time, change = 0, 0.0, float("inf")
@@ -493,6 +554,9 @@ class ConvexMPC:
         # the first stage's slack: by how much the plant's next state may undercut the radii
         slack = separation_slack(data, prog.spec.pairs, plan.p)[: len(prog.spec.pairs)]
         info["separation_slack"] = float(slack.max(initial=0.0))
+        info["guarded_pairs"] = int(len(prog.spec.pairs))
+        if self.guard == "reachable":
+            info["program_rebuilds"] = self.rebuilds
         return self._plan_v[0].copy(), self._plan_w[0].copy(), info
 
     # ------------------------------------------------------------------ plan
@@ -510,6 +574,7 @@ __all__ = [
     "TRUST_GROWTH",
     "FAER_MIN_H",
     "FAER_MIN_NH",
+    "GUARDS",
     "RETRY_SETTINGS",
     "ConvexMPC",
     "linear_solver_settings",

@@ -37,7 +37,12 @@ from trajopt.controllers.convex.mpc import ALIGNMENT_MARGIN
 from trajopt.controllers.decentralized.group import AgentGroup, TeamSpec
 from trajopt.controllers.decentralized.program import Limits
 from trajopt.controllers.decentralized.solvers import agent_solver_names
-from trajopt.controllers.horizon import DEFAULT_TRANSIT, HorizonProblem, SeparationRule
+from trajopt.controllers.horizon import (
+    DEFAULT_TRANSIT,
+    HorizonProblem,
+    SeparationRule,
+    reachable_pairs,
+)
 from trajopt.errors import InputError
 from trajopt.scenario import Scenario, check_horizon
 from trajopt.simulate import State
@@ -349,22 +354,10 @@ class DecentralizedMPC:
 
     # ------------------------------------------------------------------ routing
     def _guarded_pairs(self, P: Array, rho: Array, positions: Array, r: float) -> Array:
-        """Pairs ``(q, 2)``, ``i < j``, whose separation rows can bind this step: those closer
-        than ``r + sqrt3 (rho_i + rho_j) + 2 eps sqrt3 v_max`` at some nominal stage ``0..H-1``
-        (``r >= r_ij`` the step's radius; farther rows are implied by the trust boxes; section
-        14). Candidates come from the current positions within the reach of H bounded steps."""
+        """Pairs ``(q, 2)``, ``i < j``, whose separation rows can bind this step
+        (:func:`~trajopt.controllers.horizon.reachable_pairs`; section 14)."""
         lim = self.spec.limits
-        H = self.horizon
-        step_reach = 2.0 * lim.eps * SQRT3 * lim.v_max
-        reach = H * step_reach + 2.0 * SQRT3 * float(rho.max()) + r
-        cand = cKDTree(positions).query_pairs(reach, output_type="ndarray")
-        if not len(cand):
-            return np.zeros((0, 2), dtype=np.int64)
-        cand = np.sort(cand, axis=1)
-        i, j = cand[:, 0], cand[:, 1]
-        d = np.linalg.norm(P[:H, i] - P[:H, j], axis=-1).min(axis=0)
-        keep = d < r + SQRT3 * (rho[i] + rho[j]) + step_reach
-        return cand[keep]
+        return reachable_pairs(P, rho, positions, r, lim.eps, lim.v_max)
 
     def step(self, state: State) -> tuple[Array, Array, dict[str, Any]]:
         """Inputs ``v, omega (n, 3)`` for the current state and the step's ``info``."""
