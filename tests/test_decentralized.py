@@ -528,6 +528,30 @@ def test_a_violation_left_after_the_last_re_solve_is_recorded(monkeypatch):
     assert named and set(named) <= set(range(sc.n))
 
 
+def test_over_relaxation_keeps_the_rows_of_every_solve():
+    """Gauss-Seidel over-relaxed (``damping = 1.8``): each agent moves past its solution only as
+    far as every linear row of its program (the data it solved with) and every candidate
+    separation row still hold, so the final iterates meet them; some steps exceed 1 on this
+    state (the extrapolation is not a no-op) and none is below 1; Jacobi refuses a step above
+    1."""
+    sc, _ = S.sparse_rigid(30, seed=0)
+    c, st = _controller_at(sc, 2, horizon=3, damping=1.8)
+    for select in c.begin(st):
+        c.run_round(select)
+    g = c.groups[0]
+    viol = stage_violations(g.program(), g._x, g._u)
+    assert viol["rows"].max() <= 1e-7 and viol["dynamics"].max() <= 1e-8
+    pairs = c.last_step["pairs"]
+    p = c.iterate()["p"]
+    gap = np.linalg.norm(p[:, pairs[:, 0]] - p[:, pairs[:, 1]], axis=-1)
+    assert (gap >= _pair_radii(c, st.positions, pairs) * (1 - 1e-6)).all()
+    assert 1.0 < max(g._steps) <= 1.8 and min(g._steps) >= 1.0
+    _, _, info = c.end()
+    assert 1.0 <= info["relaxation_median"] <= 1.8
+    with pytest.raises(InputError, match="damping"):
+        DecentralizedMPC(coordination="jacobi", damping=1.5)
+
+
 # --------------------------------------------------------------------------- the batched IPM
 def test_ipm_agents_give_the_clarabel_agents_answers(step7):
     """trajopt.solvers' batched interior-point method on the same 7 agent programs (one batch):

@@ -246,6 +246,7 @@ class AgentGroup:
         self._solve_time = 0.0
         self._activations = 0
         self._unresolved: set[int] = set()
+        self._steps: list[float] = []
         self.solver.new_step()
         self._boundary = None if boundary is None else np.asarray(boundary, dtype=np.int64)
         return self.iterates(self._boundary)
@@ -362,10 +363,43 @@ class AgentGroup:
         upd = rows[good]
         if self._u.shape[-1] != us.shape[-1]:
             self._u = np.pad(self._u, [(0, 0), (0, 0), (0, us.shape[-1] - self._u.shape[-1])])
-        self._x[upd] += gamma * (xs[good] - self._x[upd])
-        self._u[upd] += gamma * (us[good] - self._u[upd])
+        step = np.full(len(upd), gamma)
+        if gamma > 1.0:
+            step = 1.0 + self._extrapolation(upd, xs[good], us[good], p_it, gamma - 1.0)
+        self._steps += step.tolist()
+        self._x[upd] += step[:, None, None] * (xs[good] - self._x[upd])
+        self._u[upd] += step[:, None, None] * (us[good] - self._u[upd])
         self._ok[upd] = True
         return self.iterates(self._boundary)
+
+    def _extrapolation(self, rows: Array, xs: Array, us: Array, p_it: Array, t: float) -> Array:
+        """The largest ``t_i <= t`` per agent ``rows`` such that ``x_i* + t_i (x_i* - x_i)``
+        meets every linear row of its program and every candidate separation row (partners
+        held), i.e. over-relaxation that keeps each solve's rows; 0 where it cannot."""
+        prog, c = self._prog, self._cand
+        dx, du = xs - self._x[rows], us - self._u[rows]
+        C, D = prog.C[rows], prog.D[rows]
+        row = np.einsum("bkij,bkj->bki", C, xs)
+        row[:, :-1] += np.einsum("bkij,bkj->bki", D, us)
+        drow = np.einsum("bkij,bkj->bki", C, dx)
+        drow[:, :-1] += np.einsum("bkij,bkj->bki", D, du)
+        lo, hi = prog.lo[rows], prog.hi[rows]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            up = np.where(drow > 1e-14, (hi - row) / drow, np.inf)
+            down = np.where(drow < -1e-14, (lo - row) / drow, np.inf)
+        lim = np.minimum(np.nan_to_num(up, nan=np.inf), np.nan_to_num(down, nan=np.inf))
+        best = np.clip(lim.min(axis=(1, 2)), 0.0, t)
+        if c["used"].shape[1]:  # candidate rows, in the program or not: gap(t) >= r_ij
+            pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3)
+            dirs = c["dirs"][rows]
+            gap = np.einsum("bqka,bqka->bqk", dirs, xs[:, None, 1:, 9:] - pj)
+            dgap = np.einsum("bqka,bqka->bqk", dirs, dx[:, None, 1:, 9:])
+            r = c["radius"][rows][..., None]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tg = np.where(dgap < -1e-14, (r - gap) / dgap, np.inf)
+            tg = np.where(c["used"][rows][..., None] & (gap >= r), tg, np.inf)
+            best = np.minimum(best, np.clip(tg.min(axis=(1, 2), initial=np.inf), 0.0, t))
+        return best
 
     def _record(self, rows: Array, sol) -> None:
         for r, s in zip(rows.tolist(), sol.status, strict=True):
@@ -431,6 +465,7 @@ class AgentGroup:
             "pairs_in_programs": int(self._active.sum()),
             "activations": self._activations,
             "unresolved": sorted(self._unresolved),
+            "steps": self._steps,
         }
 
     def program(self):

@@ -256,8 +256,10 @@ class DecentralizedMPC:
         self.coordination = coordination
         if damping is None:
             damping = 0.5 if coordination == "jacobi" else 1.0
-        if not 0 < damping <= 1:
-            raise InputError(f"damping must be in (0, 1], got {damping!r}")
+        jacobi = coordination == "jacobi"
+        if not (0 < damping <= 1 if jacobi else 0 < damping < 2):
+            span = "(0, 1]" if jacobi else "(0, 2)"
+            raise InputError(f"damping must be in {span} for {coordination}, got {damping!r}")
         self.damping = float(damping)
         if bearing_model not in BEARING_MODELS:
             raise InputError(
@@ -469,6 +471,7 @@ class DecentralizedMPC:
         failed: dict[int, int] = {}
         fallback: list[int] = []
         unresolved: list[int] = []
+        steps: list[float] = []
         iters: list[int] = []
         walls: list[float] = []
         batches: list[int] = []
@@ -484,6 +487,7 @@ class DecentralizedMPC:
             failed.update(f["failed"])
             fallback += f["fallback"]
             unresolved += f["unresolved"]
+            steps += f["steps"]
             iters += f["iterations"]
             walls += f["walls"]
             batches += f["batches"]
@@ -511,6 +515,7 @@ class DecentralizedMPC:
             "pair_rows_in_programs": in_programs,
             "pair_activations": activations,
             "unresolved_agents": sorted(int(a) for a in unresolved),
+            "relaxation_median": float(np.median(steps)) if steps else None,
         }
         return v, w, info
 
