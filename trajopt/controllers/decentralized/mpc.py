@@ -13,8 +13,8 @@ messages, coordinated by a few damped Jacobi (or Gauss-Seidel) sweeps per step.
 3. runs ``sweeps`` rounds of: solve, then ``x_i <- x_i + gamma (x_i* - x_i)``, broadcast (Jacobi,
    ``gamma = 1/2``: every coupling term is pairwise, so each sweep is a descent step of the
    centralized step program and keeps the separation rows satisfied); or, with
-   ``coordination="gauss-seidel"``, one colour class of the coupling graph after another with
-   ``gamma = 1``;
+   ``coordination="gauss-seidel"``, one colour class of the coupling graph after another,
+   over-relaxed (``gamma = 1.6``) as far as every row of the agent's program still holds;
 4. applies the first input of its final iterate.
 
 The agents are computed in groups (:class:`~.group.AgentGroup`): one in process, or one per
@@ -50,6 +50,10 @@ from trajopt.simulate import State
 Array = np.ndarray
 
 COORDINATIONS = ("jacobi", "gauss-seidel")
+#: Gauss-Seidel's default over-relaxation: on sparse_rigid(100, 0) at H = 3 it turned a plateau
+#: of plain block coordinate descent into convergence at no extra solves, and it is neutral on
+#: 7-agent teams (docs/formulation.md 14.4).
+GS_RELAXATION = 1.6
 SQRT3 = float(np.sqrt(3.0))
 #: Agent-solve statuses from best to worst: a step's status is the worst word of its solves
 #: (a failure ranks above an inaccurate optimum; a word not listed ranks worst).
@@ -145,12 +149,16 @@ class DecentralizedMPC:
     coordination : {"gauss-seidel", "jacobi"}
         Gauss-Seidel over colour classes of the coupling graph (the agents of one colour at
         once, then the next colour: one round per colour) or damped Jacobi (all agents at once,
-        one round per sweep). Gauss-Seidel with 2 sweeps is the default: it reached bearing
-        error 1e-6 in at most 1.33x the centralized steps on the measured scenarios, at two
-        solves per agent and step (``docs/formulation.md`` section 14).
+        one round per sweep). Over-relaxed Gauss-Seidel with 2 sweeps is the default (two
+        solves per agent and step; ``docs/formulation.md`` section 14 has the measurements).
     damping : float, optional
         The step ``gamma`` of ``x_i <- x_i + gamma (x_i* - x_i)``: 1/2 for Jacobi (the largest
-        with a descent guarantee for pairwise coupling), 1 for Gauss-Seidel.
+        with a descent guarantee for pairwise coupling; at most 1), :data:`GS_RELAXATION` for
+        Gauss-Seidel, where ``1 < gamma < 2`` over-relaxes: each agent steps past its solution
+        only as far as every linear row of its program and every candidate separation row
+        still hold (per agent; ``info["relaxation_median"]``), which speeds up the slow
+        collective modes of large teams (``docs/formulation.md`` 14.4); 1 is plain block
+        coordinate descent.
     bearing_model : {"coupled", "joint", "split"}
         ConvexMPC's bearing model (``docs/formulation.md`` 10.2).
     trust_radius : float
@@ -255,7 +263,7 @@ class DecentralizedMPC:
             raise InputError(f"coordination must be one of {COORDINATIONS}, got {coordination!r}")
         self.coordination = coordination
         if damping is None:
-            damping = 0.5 if coordination == "jacobi" else 1.0
+            damping = 0.5 if coordination == "jacobi" else GS_RELAXATION
         jacobi = coordination == "jacobi"
         if not (0 < damping <= 1 if jacobi else 0 < damping < 2):
             span = "(0, 1]" if jacobi else "(0, 2)"
@@ -547,6 +555,7 @@ def slots_of(n: int, pairs: Array) -> tuple[Array, Array]:
 
 __all__ = [
     "COORDINATIONS",
+    "GS_RELAXATION",
     "SEVERITY",
     "DecentralizedMPC",
     "colour_classes",
