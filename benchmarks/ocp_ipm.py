@@ -169,6 +169,7 @@ def profile(p: OCPProblem, reps: int = 200) -> dict:
     work = tuple(np.zeros((m, m)) for _ in range(5))
     fac = (np.zeros((H + 1, nz, nz)), np.zeros((H, nu, nu)), np.zeros((H, nu, nx)),
            np.zeros((H + 1, nx, nx)))  # fmt: skip
+    wk = _riccati.workspace(dims)
     sets = ocp_ipm.OCPSettings().as_array()
     rhs = np.random.default_rng(1).standard_normal(n + mt)
     out = np.zeros(n + mt)
@@ -176,10 +177,10 @@ def profile(p: OCPProblem, reps: int = 200) -> dict:
     calls = {
         "scale_cones": lambda: _ipm._scale_cones(dims, prob, scal, s[oc:], z[oc:], work),
         "assemble": lambda: _riccati.assemble(dims, prob, scal, fac, 1e-8),
-        "factor": lambda: _riccati.factor(dims, prob, fac, 1e-13, 2e-7),
-        "reduced_solve": lambda: _riccati.reduced_solve(dims, prob, scal, fac, rhs, out),
+        "factor": lambda: _riccati.factor(dims, prob, fac, 1e-13, 2e-7, wk),
+        "reduced_solve": lambda: _riccati.reduced_solve(dims, prob, scal, fac, rhs, out, wk),
         "kkt_residual": lambda: _riccati.kkt_residual(dims, prob, scal, out, rhs, e),
-        "kkt_solve_refined": lambda: _riccati.kkt_solve(dims, prob, scal, fac, rhs, out, sets),
+        "kkt_solve_refined": lambda: _riccati.kkt_solve(dims, prob, scal, fac, rhs, out, sets, wk),
     }
     res = {}
     for name, f in calls.items():

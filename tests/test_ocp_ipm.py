@@ -244,6 +244,18 @@ def test_batching_and_threads_do_not_change_the_solutions():
     assert np.array_equal(one.x[0], ser.x[4])
 
 
+def test_kkt_solve_count_is_three_per_iteration_plus_the_start_and_refinement():
+    """``kkt_solves`` counts Riccati solves: with refinement off exactly three per iteration
+    (the constant right-hand side, predictor, corrector) and one at the start; with refinement
+    on, at least that."""
+    p, _, _ = random_ocp(batch=3, horizon=4, nx=5, nu=4, nc=8, ncone=1, m=4, seed=1)
+    off = solve_ocp(p, OCPSettings(iterative_refinement_max_iter=0))
+    on = solve_ocp(p)
+    assert all(s == "solved" for s in off.status + on.status)
+    assert np.array_equal(off.kkt_solves, 3 * off.iterations + 1)
+    assert (on.kkt_solves >= 3 * on.iterations + 1).all()
+
+
 def test_iteration_limit_is_not_solved():
     p, _, _ = random_ocp(batch=1, horizon=3, nx=3, nu=3, nc=4, seed=19)
     sol = solve_ocp(p, OCPSettings(max_iter=2))

@@ -18,11 +18,24 @@ from numba import njit
 #: fast-math flags without ``nnan``/``ninf``, so that the solver's finiteness tests stay valid
 FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
 SQRT2 = np.sqrt(2.0)
+#: mask of sizes known to be small and non-negative: ``n & NONNEG`` is ``n``, and tells LLVM
+#: that indices built from it are non-negative, so that it drops numba's negative-index
+#: wraparound test from inner loops and vectorises them
+NONNEG = 0xFFFF
+
+
+@njit(cache=True, inline="always")
+def nonneg(dims):
+    """The solver's dimension tuple, each entry masked with :data:`NONNEG`."""
+    H, nx, nu, nc, npsd, m, nd = dims
+    return (H & NONNEG, nx & NONNEG, nu & NONNEG, nc & NONNEG, npsd & NONNEG, m & NONNEG,
+            nd & NONNEG)  # fmt: skip
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def svec_to_mat(v, M, m):
     """``M = mat(v)`` (full symmetric ``m x m``)."""
+    m = m & NONNEG
     t = 0
     for j in range(m):
         for i in range(j + 1):
@@ -37,6 +50,7 @@ def svec_to_mat(v, M, m):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def mat_to_svec(M, v, m):
     """``v = svec(M)`` of the symmetric part of ``M``."""
+    m = m & NONNEG
     t = 0
     for j in range(m):
         for i in range(j + 1):
@@ -51,6 +65,7 @@ def mat_to_svec(M, v, m):
 def cholesky(A, L, m):
     """Lower Cholesky factor ``L`` of ``A`` (``m x m``); False when ``A`` is not positive
     definite."""
+    m = m & NONNEG
     for j in range(m):
         d = A[j, j]
         for k in range(j):
@@ -73,6 +88,7 @@ def cholesky(A, L, m):
 def sym_eig_min(A, W, m):
     """Smallest eigenvalue of the symmetric ``A`` (``m x m``) and the sum of its positive
     eigenvalues, by cyclic Jacobi rotations on the copy ``W``."""
+    m = m & NONNEG
     for i in range(m):
         for j in range(m):
             W[i, j] = A[i, j]
@@ -120,6 +136,7 @@ def jacobi_svd(M, U, sig, V, m):
     """``M = U diag(sig) V^T`` by one-sided (Hestenes) Jacobi rotations; ``M`` is overwritten.
 
     ``M`` must be nonsingular (here ``L2^T L1`` of two positive definite matrices)."""
+    m = m & NONNEG
     for i in range(m):
         for j in range(m):
             V[i, j] = 1.0 if i == j else 0.0
@@ -168,6 +185,7 @@ def jacobi_svd(M, U, sig, V, m):
 def congruence_matrix(A, K, m):
     """``K`` (``nd x nd``) with ``K svec(X) = svec(A X A^T)``: for ``A = R^(-1)`` the matrix of
     ``W^(-T)`` (and ``K^T`` is ``W^(-1)``)."""
+    m = m & NONNEG
     col = 0
     for q in range(m):
         for p in range(q + 1):
@@ -189,6 +207,7 @@ def congruence(Rm, x, y, transpose, m, X, T):
 
     With ``Rm = R`` these are ``W x`` and ``W^T x``; with ``Rm = R^(-1)``, ``W^(-1) x`` and
     ``W^(-T) x``. ``X`` and ``T`` are ``m x m`` work matrices."""
+    m = m & NONNEG
     svec_to_mat(x, X, m)
     if transpose:  # T = X Rm^T, Y = Rm T
         for i in range(m):
@@ -226,6 +245,7 @@ def nt_scaling(s, z, R, Rinv, lam, K, m, W1, W2, W3, W4, W5):
     (:func:`congruence_matrix`). ``W^T W`` is never formed: near a
     rank-deficient optimum its condition number is ``1 / mu^2``, and only the congruences with
     ``R^(-1)`` keep the scaled quantities accurate."""
+    m = m & NONNEG
     svec_to_mat(s, W1, m)
     if not cholesky(W1, W2, m):  # W2 = L1
         return False
@@ -259,6 +279,7 @@ def nt_scaling(s, z, R, Rinv, lam, K, m, W1, W2, W3, W4, W5):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def circ(y, z, out, m, Y, Zm, X):
     """Jordan product ``out = svec((Y Z + Z Y) / 2)``."""
+    m = m & NONNEG
     svec_to_mat(y, Y, m)
     svec_to_mat(z, Zm, m)
     for i in range(m):
@@ -274,6 +295,7 @@ def circ(y, z, out, m, Y, Zm, X):
 def lam_inv_circ(lam, d, out, m, X):
     """``out = lam \\ d``: the solution of ``(lam X + X lam) / 2 = mat(d)`` for diagonal
     ``lam``."""
+    m = m & NONNEG
     svec_to_mat(d, X, m)
     for i in range(m):
         for j in range(m):
@@ -285,6 +307,7 @@ def lam_inv_circ(lam, d, out, m, X):
 def psd_step(Rm, dx, transpose, lam, amax, m, X, T, Wk, d):
     """Largest ``a <= amax`` keeping ``lam + a Wd`` semidefinite, ``Wd = svec(Rm^T D Rm)`` (or the
     transposed congruence): the step to the boundary of one cone (``d`` is work)."""
+    m = m & NONNEG
     congruence(Rm, dx, d, transpose, m, X, T)
     svec_to_mat(d, X, m)
     for i in range(m):

@@ -23,6 +23,7 @@ from trajopt.solvers._cones import (
     circ,
     congruence,
     lam_inv_circ,
+    nonneg,
     nt_scaling,
     psd_step,
     sym_eig_min,
@@ -35,6 +36,7 @@ from trajopt.solvers._riccati import (
     factor,
     kkt_solve,
     reduced_solve,
+    workspace,
 )
 
 UNSOLVED = 0
@@ -50,15 +52,16 @@ INSUFFICIENT_PROGRESS = 9
 NONCONVEX = 10
 
 #: per-problem info row: status, iterations, objective, res_primal, res_dual, gap_abs, gap_rel,
-#: ktratio, mu, the first stage whose cost Hessian is not positive semidefinite (or -1)
-NINFO = 10
+#: ktratio, mu, the first stage whose cost Hessian is not positive semidefinite (or -1), the
+#: number of reduced KKT solves (Riccati sweeps, refinement steps included)
+NINFO = 11
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _scale_cones(dims, prob, scal, s, z, work):
     """Nesterov-Todd scalings at ``(s, z)`` (z-space vectors without the equality part offset
     applied: ``s``, ``z`` start at the first nonnegative row)."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     act = prob[8]
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     W1, W2, W3, W4, W5 = work
@@ -82,7 +85,7 @@ def _scale_cones(dims, prob, scal, s, z, work):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _identity_scaling(dims, prob, scal):
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     act = prob[8]
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     for i in range(2 * (H + 1) * nc):
@@ -103,7 +106,7 @@ def _identity_scaling(dims, prob, scal):
 def _margins(dims, prob, v, work):
     """Smallest and summed positive 'eigenvalues' of the cone part ``v`` (nonnegative rows,
     then PSD blocks)."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     act = prob[8]
     W1, W2 = work[0], work[1]
     nn = 2 * (H + 1) * nc
@@ -129,7 +132,7 @@ def _margins(dims, prob, v, work):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _unit_shift(dims, prob, v, alpha):
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     act = prob[8]
     nn = 2 * (H + 1) * nc
     for i in range(nn):
@@ -155,9 +158,9 @@ def _shift_to_interior(dims, prob, v, degree, work):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def _step_length(dims, prob, scal, s, z, ds, dz, amax, work):
+def _step_length(dims, prob, scal, s, z, ds, dz, amax, work, d):
     """Largest step ``<= amax`` keeping the cone parts of ``s`` and ``z`` in their cones."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     act = prob[8]
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     W1, W2, W3, W4, W5 = work
@@ -169,12 +172,39 @@ def _step_length(dims, prob, scal, s, z, ds, dz, amax, work):
                 a = min(a, -z[i] / dz[i])
             if ds[i] < 0.0:
                 a = min(a, -s[i] / ds[i])
-    d = np.empty(nd)
     for ci in range(H * npsd):
         o = nn + ci * nd
         a = psd_step(Rp[ci], dz[o : o + nd], False, lamp[ci], a, m, W1, W2, W3, d)
         a = psd_step(Rinvp[ci], ds[o : o + nd], True, lamp[ci], a, m, W1, W2, W3, d)
     return a
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _corrector(dims, prob, scal, s, z, ds, dz, mc, sm, dsc, shift, tmp, tmp2, work):
+    """Corrector's cone part of the right-hand side, ``dsc = W^T (lam \\ (lam o lam + shift))``
+    with ``shift = mc (W^-T ds_a) o (W dz_a) - sigma mu e`` (vectors from the first cone row;
+    ``sm = sigma mu``)."""
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
+    act = prob[8]
+    nn = 2 * (H + 1) * nc
+    for i in range(nn):
+        if act[i]:
+            dsv = s[i] * z[i] + mc * ds[i] * dz[i] - sm
+            dsc[i] = dsv / z[i]
+        else:
+            dsc[i] = 0.0
+    for ci in range(H * npsd):
+        o = nn + ci * nd
+        R, Ri, lam = scal[2][ci], scal[3][ci], scal[4][ci]
+        congruence(R, dz[o : o + nd], tmp, False, m, work[0], work[1])
+        congruence(Ri, ds[o : o + nd], tmp2, True, m, work[0], work[1])
+        circ(tmp2, tmp, shift[o : o + nd], m, work[0], work[1], work[2])
+        for t in range(nd):
+            shift[o + t] *= mc
+        for j2 in range(m):
+            shift[o + j2 * (j2 + 1) // 2 + j2] += lam[j2] * lam[j2] - sm
+        lam_inv_circ(lam, shift[o : o + nd], tmp, m, work[0])
+        congruence(R, tmp, dsc[o : o + nd], True, m, work[0], work[1])
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -217,7 +247,7 @@ def _fill(dst, v):
 def _nonconvex_stage(dims, Pst):
     """First stage whose cost Hessian is not positive semidefinite (-1 if none): a Cholesky of
     the block scaled to unit size and shifted by ``1e-10 I``."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     nz = nu + nx
     M = np.empty((nz, nz))
     L = np.empty((nz, nz))
@@ -240,7 +270,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     """Interior-point solve of one problem; the solution (``x = w / tau`` etc., or the
     certificate scaled by ``1 / kappa``) goes to ``xout``, ``zout``, ``sout``, the status and
     measures to ``info``."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst, qst = prob[0], prob[1]
     info[9] = -1.0
     if settings[23] != 0.0:
@@ -264,6 +294,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
            np.zeros((H + 1, nx, nx)))  # fmt: skip
     work = (np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m)),
             np.zeros((m, m)))  # fmt: skip
+    wk = workspace(dims)
     act = prob[8]
     degree = 0
     for i in range(len(act)):
@@ -312,10 +343,11 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     tmp = np.zeros(nd)
     tmp2 = np.zeros(nd)
     adx = np.zeros(mt)
+    nsolve = 0
     # --- default start (symmetric cones): identity scaling, one or two KKT solves ---
     _identity_scaling(dims, prob, scal)
     assemble(dims, prob, scal, fac, eps_static + settings[16] * max(maxdiag, 1.0))
-    nfl = factor(dims, prob, fac, dyn_eps, dyn_delta)
+    nfl = factor(dims, prob, fac, dyn_eps, dyn_delta, wk)
     status = UNSOLVED
     if nfl < 0:
         status = NUMERICAL_ERROR
@@ -323,19 +355,26 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
         if not pzero:
             _set(rhs[:n], -1.0, q)
             _set(rhs[n:], 1.0, bvec)
-            ok = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
+            nsv = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings, wk)
+            nsolve += nsv
+            ok = nsv > 0
             _set(x, 1.0, sol1[:n])
             _set(z, 1.0, sol1[n:])
             _set(s, -1.0, z)
         else:
             _fill(rhs[:n], 0.0)
             _set(rhs[n:], 1.0, bvec)
-            ok = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
+            nsv = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings, wk)
+            nsolve += nsv
+            ok = nsv > 0
             _set(x, 1.0, sol1[:n])
             _set(s, -1.0, sol1[n:])
             _set(rhs[:n], -1.0, q)
             _fill(rhs[n:], 0.0)
-            ok = ok and kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
+            if ok:
+                nsv = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings, wk)
+                nsolve += nsv
+                ok = nsv > 0
             _set(z, 1.0, sol1[n:])
         _fill(s[:oc], 0.0)
         for i in range(len(act)):
@@ -434,12 +473,14 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
         for i in range(len(act)):
             md = max(md, scal[0][i])
         assemble(dims, prob, scal, fac, eps_static + settings[16] * md)
-        nfl = factor(dims, prob, fac, dyn_eps, dyn_delta)
+        nfl = factor(dims, prob, fac, dyn_eps, dyn_delta, wk)
         ok = nfl >= 0
         if ok:
             _set(rhs[:n], -1.0, q)
             _set(rhs[n:], 1.0, bvec)
-            ok = kkt_solve(dims, prob, scal, fac, rhs, sol2, settings)
+            nsv = kkt_solve(dims, prob, scal, fac, rhs, sol2, settings, wk)
+            nsolve += nsv
+            ok = nsv > 0
         # affine step: rhs (rx, rz, ds = lam o lam, rtau, tau kappa); dsc = s
         stepk = 0.0
         for phase in range(2):
@@ -458,36 +499,20 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
                 sm = sigma * mu
                 rhs_tau = (1.0 - sigma) * rtau
                 rhs_kap = -sm + mc * dtau * dkap + tau * kap
-                # shift = mc * (W^-T ds_a) o (W dz_a) - sigma mu e; ds = lam o lam + shift
-                nn = 2 * (H + 1) * nc
-                for i in range(nn):
-                    j = oc + i
-                    if act[i]:
-                        dsv = s[j] * z[j] + mc * ds[j] * dz[j] - sm
-                        dsc[j] = dsv / z[j]
-                    else:
-                        dsc[j] = 0.0
-                for ci in range(nnc):
-                    o = oc + nn + ci * nd
-                    R, Ri, lam = scal[2][ci], scal[3][ci], scal[4][ci]
-                    congruence(R, dz[o : o + nd], tmp, False, m, work[0], work[1])
-                    congruence(Ri, ds[o : o + nd], tmp2, True, m, work[0], work[1])
-                    circ(tmp2, tmp, shift[o : o + nd], m, work[0], work[1], work[2])
-                    for t in range(nd):
-                        shift[o + t] *= mc
-                    for j2 in range(m):
-                        shift[o + j2 * (j2 + 1) // 2 + j2] += lam[j2] * lam[j2] - sm
-                    lam_inv_circ(lam, shift[o : o + nd], tmp, m, work[0])
-                    congruence(R, tmp, dsc[o : o + nd], True, m, work[0], work[1])
+                _corrector(dims, prob, scal, s[oc:], z[oc:], ds[oc:], dz[oc:], mc, sm, dsc[oc:],
+                           shift[oc:], tmp, tmp2, work)  # fmt: skip
                 _set(rhs[:n], 1.0 - sigma, rx)
                 _lin(rhs[n:], 1.0, dsc, sigma - 1.0, rz)
             if phase == 0:  # the predictor only sets sigma and the correction: no refinement
-                reduced_solve(dims, prob, scal, fac, rhs, sol1)
+                reduced_solve(dims, prob, scal, fac, rhs, sol1, wk)
+                nsolve += 1
                 for i in range(n + mt):
                     if not np.isfinite(sol1[i]):
                         ok = False
             else:
-                ok = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings)
+                nsv = kkt_solve(dims, prob, scal, fac, rhs, sol1, settings, wk)
+                nsolve += nsv
+                ok = nsv > 0
             if not ok:
                 break
             # tau direction, Clarabel's closed form with xi = x / tau and P xi = Px / tau:
@@ -520,7 +545,9 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
                 amax = min(amax, -tau / dtau)
             if dkap < 0.0:
                 amax = min(amax, -kap / dkap)
-            alpha = _step_length(dims, prob, scal, s[oc:], z[oc:], ds[oc:], dz[oc:], amax, work)
+            alpha = _step_length(
+                dims, prob, scal, s[oc:], z[oc:], ds[oc:], dz[oc:], amax, work, tmp
+            )
             if phase == 1:
                 alpha *= max_step
                 stepk = alpha
@@ -579,6 +606,7 @@ def solve_one(dims, prob, settings, xout, zout, sout, info):
     info[6] = gap_r
     info[7] = kt
     info[8] = mu
+    info[10] = nsolve
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -27,7 +27,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from trajopt.solvers._cones import FASTMATH
+from trajopt.solvers._cones import FASTMATH, nonneg
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def workspace(dims):
+    """Work arrays of :func:`factor`, :func:`reduced_solve` and :func:`kkt_solve`, allocated
+    once per problem."""
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
+    nz = nu + nx
+    n = (H + 1) * nz
+    mt = (H + 1) * nx + 2 * (H + 1) * nc + H * npsd * nd
+    return (
+        np.zeros((nx, nx)), np.zeros((nx, nu)), np.zeros((H + 1, nx)), np.zeros((H, nu)),
+        np.zeros(nx), np.zeros(nu), np.zeros((H + 1, nz)), np.zeros(nd), np.zeros(nd),
+        np.zeros(n + mt), np.zeros(n + mt),
+    )  # fmt: skip
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -35,7 +50,7 @@ def assemble(dims, prob, scal, fac, eps):
     """Stage Hessians ``H_k = P_k + eps I + A_c,k^T H_s^(-1) A_c,k`` into ``fac[0]``; for a PSD
     cone the term is ``M^T M`` with ``M = W^(-T) G`` (kept in ``scal[5]``), positive
     semidefinite by construction."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     Hk = fac[0]
@@ -80,10 +95,10 @@ def assemble(dims, prob, scal, fac, eps):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def factor(dims, prob, fac, dyn_eps, dyn_delta):
+def factor(dims, prob, fac, dyn_eps, dyn_delta, wk):
     """Riccati factorisation of the assembled stage Hessians; returns the number of floored
     pivots, or -1 when a pivot is not finite."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Ad = prob[2]
     Bd = prob[3]
     Hk, Lk, Sek, Pk = fac
@@ -91,8 +106,7 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta):
     for i in range(nx):
         for j in range(nx):
             Pk[H, i, j] = Hk[H, nu + i, nu + j]
-    PA = np.empty((nx, nx))
-    PB = np.empty((nx, nu))
+    PA, PB = wk[0], wk[1]
     for k in range(H - 1, -1, -1):
         P = Pk[k + 1]
         A = Ad[k]
@@ -171,18 +185,15 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def riccati_solve(dims, prob, fac, g, c, w, y):
+def riccati_solve(dims, prob, fac, g, c, w, y, wk):
     """Solve ``H w + A_eq^T y = g``, ``A_eq w = c`` with the factorised stage Hessians.
 
     ``g`` is primal-shaped ``(H+1, nz)``, ``c``, ``y`` are ``(H+1, nx)``."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Ad = prob[2]
     Bd = prob[3]
     Hk, Lk, Sek, Pk = fac
-    p = np.empty((H + 1, nx))
-    gt = np.empty((H, nu))
-    v = np.empty(nx)
-    ut = np.empty(nu)
+    p, gt, v, ut = wk[2], wk[3], wk[4], wk[5]
     for i in range(nx):
         p[H, i] = -g[H, nu + i]
     for k in range(H - 1, -1, -1):
@@ -253,9 +264,9 @@ def riccati_solve(dims, prob, fac, g, c, w, y):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def reduced_solve(dims, prob, scal, fac, rhs, out):
+def reduced_solve(dims, prob, scal, fac, rhs, out, wk):
     """One regularised solve of the KKT system (``rhs``, ``out`` flat: ``[w | z]``)."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     nz = nu + nx
@@ -263,7 +274,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
     oh = n + (H + 1) * nx
     ol = oh + (H + 1) * nc
     op = ol + (H + 1) * nc
-    g = np.empty((H + 1, nz))
+    g, tz, tz2 = wk[6], wk[7], wk[8]
     for k in range(H + 1):
         for j in range(nz):
             g[k, j] = rhs[k * nz + j]
@@ -277,8 +288,6 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
                 continue
             for a in range(ccnt[k, r]):
                 g[k, cidx[k, r, a]] += t * cval[k, r, a]
-    tz = np.empty(nd)
-    tz2 = np.empty(nd)
     for k in range(1, H + 1):  # g_x -= G^T H_s^-1 r = M^T (W^-T r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
@@ -296,7 +305,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
     w = out[:n].reshape((H + 1, nz))
     y = out[n:oh].reshape((H + 1, nx))
     c2 = rhs[n:oh].reshape((H + 1, nx))
-    riccati_solve(dims, prob, fac, g, c2, w, y)
+    riccati_solve(dims, prob, fac, g, c2, w, y, wk)
     for k in range(H + 1):
         for r in range(nc):
             aw = 0.0
@@ -329,7 +338,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_A(dims, prob, w, out, alpha):
     """``out[z-part] += alpha * A w`` over all rows (dynamics, nonnegative, PSD); ``w`` flat."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
     nz = nu + nx
     W = w.reshape((H + 1, nz))
@@ -372,7 +381,7 @@ def apply_A(dims, prob, w, out, alpha):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_At(dims, prob, z, out, alpha):
     """``out += alpha * A^T z`` (``out`` primal-shaped flat, ``z`` the flat dual vector)."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst, qst, Ad, Bd, cidx, ccnt, cval, bvec, act, G = prob
     nz = nu + nx
     O = out.reshape((H + 1, nz))
@@ -414,7 +423,7 @@ def apply_At(dims, prob, z, out, alpha):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_P(dims, prob, w, out, alpha):
     """``out += alpha * P w`` (stage blocks; flat primal vectors)."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     Pst = prob[0]
     nz = nu + nx
     for k in range(H + 1):
@@ -429,7 +438,7 @@ def apply_P(dims, prob, w, out, alpha):
 def kkt_residual(dims, prob, scal, sol, rhs, e):
     """``e = rhs - K sol`` for the unregularised KKT matrix ``K`` on the stationarity and
     dynamics rows; returns ``max |e|``."""
-    H, nx, nu, nc, npsd, m, nd = dims
+    H, nx, nu, nc, npsd, m, nd = nonneg(dims)
     hnn, hinv, Rp, Rinvp, lamp, Mk, Kp = scal
     nz = nu + nx
     n = (H + 1) * nz
@@ -453,32 +462,33 @@ def kkt_residual(dims, prob, scal, sol, rhs, e):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def kkt_solve(dims, prob, scal, fac, rhs, out, settings):
-    """Solve the KKT system with iterative refinement (Clarabel's scheme); False when the
-    result is not finite."""
+def kkt_solve(dims, prob, scal, fac, rhs, out, settings, wk):
+    """Solve the KKT system with iterative refinement (Clarabel's scheme); returns the number of
+    reduced solves done (1 + refinement steps), or 0 when the result is not finite."""
     reltol = settings[11]
     abstol = settings[12]
     maxit = int(settings[13])
     stopratio = settings[14]
-    reduced_solve(dims, prob, scal, fac, rhs, out)
-    e = np.empty_like(rhs)
-    d = np.empty_like(rhs)
+    reduced_solve(dims, prob, scal, fac, rhs, out, wk)
+    nsolve = 1
+    e, d = wk[9], wk[10]
     normb = 0.0
     for i in range(len(rhs)):
         normb = max(normb, abs(rhs[i]))
     norme = kkt_residual(dims, prob, scal, out, rhs, e)
     if not np.isfinite(norme):
-        return False
+        return 0
     for _ in range(maxit):
         if norme <= abstol + reltol * normb:
             break
-        reduced_solve(dims, prob, scal, fac, e, d)
+        reduced_solve(dims, prob, scal, fac, e, d, wk)
+        nsolve += 1
         for i in range(len(d)):
             d[i] += out[i]
         last = norme
         norme = kkt_residual(dims, prob, scal, d, rhs, e)
         if not np.isfinite(norme):
-            return False
+            return 0
         ratio = last / norme if norme > 0.0 else np.inf
         if ratio < stopratio:
             if ratio > 1.0:
@@ -489,5 +499,5 @@ def kkt_solve(dims, prob, scal, fac, rhs, out, settings):
             out[i] = d[i]
     for i in range(len(out)):
         if not np.isfinite(out[i]):
-            return False
-    return True
+            return 0
+    return nsolve

@@ -166,7 +166,8 @@ class OCPSolution:
     nx)`` (``y[:, 0]`` belongs to ``x_0 = x0``, so ``-y[:, 0]`` is the gradient of the optimal
     cost with respect to ``x0``), ``dual_hi``, ``dual_lo (B, H+1, nc)`` (zero at infinite
     bounds) and ``lmi_dual (B, H, ncone, nd)`` in svec form; ``lmi_slack`` is ``svec(LMI_k)``
-    at the solution.
+    at the solution. ``kkt_solves[b]`` counts the Riccati solves of the Newton systems (three
+    per iteration and one or two at the start, plus the iterative refinement steps).
     """
 
     status: tuple[str, ...]
@@ -184,6 +185,7 @@ class OCPSolution:
     gap_abs: Array
     gap_rel: Array
     solve_time: float
+    kkt_solves: Array
 
     @property
     def solved(self) -> Array:
@@ -475,6 +477,7 @@ def solve_ocp(
         gap_abs=INFO[:, 5].copy(),
         gap_rel=INFO[:, 6].copy(),
         solve_time=elapsed,
+        kkt_solves=INFO[:, 10].astype(int),
     )
 
 
