@@ -12,7 +12,8 @@ steps). Printed, all in CPU time (``process_time``, one BLAS thread):
   the fastest of ``--reps`` repeats per batch;
 * the time of one iteration split between its kernels, each kernel called alone in a compiled
   loop on every captured problem at a mid-solve iterate (the solver stopped after half its
-  iterations), times the number of calls per iteration (the Riccati solves and residuals of
+  iterations; the fastest of ``--kernel-rounds`` timings), times the number of calls per
+  iteration (the Riccati solves and residuals of
   iterative refinement from the solver's own count); "other" is the measured iteration minus
   their sum (vector updates, termination tests, the start).
 
@@ -186,9 +187,9 @@ KERNELS = ("NT scaling", "assemble", "factor", "Riccati solve", "KKT residual",
            "iterate residuals", "A dx", "step length", "corrector rhs")  # fmt: skip
 
 
-def kernel_split(cap: list, reps: int) -> dict:
-    """CPU seconds of each kernel summed over one call on every captured problem, and the
-    calls per iteration."""
+def kernel_split(cap: list, reps: int, rounds: int) -> dict:
+    """CPU seconds of each kernel summed over one call on every captured problem (the fastest
+    of ``rounds`` timings of ``reps`` calls), and the calls per iteration."""
     tot = np.zeros(len(KERNELS))
     counts = {"problems": 0, "iterations": 0, "kkt_solves": 0, "kkt_calls": 0}
     for prob, st, _ in cap:
@@ -216,9 +217,12 @@ def kernel_split(cap: list, reps: int) -> dict:
         _prepare(*args)
         for kid in range(len(KERNELS)):
             _run(kid, 1, *args)
-            c0 = time.process_time()
-            _run(kid, reps, *args)
-            tot[kid] += (time.process_time() - c0) / reps
+            best = np.inf
+            for _ in range(rounds):
+                c0 = time.process_time()
+                _run(kid, reps, *args)
+                best = min(best, time.process_time() - c0)
+            tot[kid] += best / reps
         counts["problems"] += nb
         counts["iterations"] += int(its.sum())
         counts["kkt_solves"] += int(full.kkt_solves.sum())
@@ -233,7 +237,8 @@ def main() -> None:
     ap.add_argument("--agents", type=int, default=100)
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--kernel-reps", type=int, default=20)
+    ap.add_argument("--kernel-reps", type=int, default=10)
+    ap.add_argument("--kernel-rounds", type=int, default=3)
     args = ap.parse_args()
     if args.capture.exists():
         with open(args.capture, "rb") as fh:
@@ -255,7 +260,7 @@ def main() -> None:
               f"{1e6 * r['cpu'] / r['iterations']:.1f} us per iteration, "
               f"{r['iterations'] / r['problems']:.2f} iterations, "
               f"{r['kkt_solves'] / r['iterations']:.3f} Riccati solves per iteration")  # fmt: skip
-    k = kernel_split(cap, args.kernel_reps)
+    k = kernel_split(cap, args.kernel_reps, args.kernel_rounds)
     it = k["iterations"]
     refine = k["kkt_solves"] - it - k["kkt_calls"]  # beyond the one solve of each system
     calls = np.array([1.0, 1.0, 1.0, k["kkt_solves"] / it, (k["kkt_calls"] + refine) / it,

@@ -32,7 +32,7 @@ def nonneg(dims):
             nd & NONNEG)  # fmt: skip
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def svec_to_mat(v, M, m):
     """``M = mat(v)`` (full symmetric ``m x m``)."""
     m = m & NONNEG
@@ -47,7 +47,7 @@ def svec_to_mat(v, M, m):
             t += 1
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def mat_to_svec(M, v, m):
     """``v = svec(M)`` of the symmetric part of ``M``."""
     m = m & NONNEG
@@ -61,7 +61,7 @@ def mat_to_svec(M, v, m):
             t += 1
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def cholesky(A, L, m):
     """Lower Cholesky factor ``L`` of ``A`` (``m x m``); False when ``A`` is not positive
     definite."""
@@ -201,7 +201,7 @@ def congruence_matrix(A, K, m):
             col += 1
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def congruence(Rm, x, y, transpose, m, X, T):
     """``y = svec(Rm^T X Rm)`` (``transpose`` False) or ``svec(Rm X Rm^T)`` with ``X = mat(x)``.
 
@@ -276,7 +276,7 @@ def nt_scaling(s, z, R, Rinv, lam, K, m, W1, W2, W3, W4, W5):
     return True
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def circ(y, z, out, m, Y, Zm, X):
     """Jordan product ``out = svec((Y Z + Z Y) / 2)``."""
     m = m & NONNEG
@@ -291,7 +291,7 @@ def circ(y, z, out, m, Y, Zm, X):
     mat_to_svec(X, out, m)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def lam_inv_circ(lam, d, out, m, X):
     """``out = lam \\ d``: the solution of ``(lam X + X lam) / 2 = mat(d)`` for diagonal
     ``lam``."""

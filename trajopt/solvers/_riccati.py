@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from trajopt.solvers._cones import FASTMATH, nonneg
+from trajopt.solvers._cones import FASTMATH, NONNEG, nonneg
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -67,10 +67,10 @@ def assemble(dims, prob, scal, fac, eps):
                 continue
             cnt = ccnt[k, r]
             for a in range(cnt):
-                ia = cidx[k, r, a]
+                ia = cidx[k, r, a] & NONNEG
                 va = wgt * cval[k, r, a]
                 for b in range(cnt):
-                    Hk[k, ia, cidx[k, r, b]] += va * cval[k, r, b]
+                    Hk[k, ia, cidx[k, r, b] & NONNEG] += va * cval[k, r, b]
         if k >= 1:
             for c in range(npsd):  # M = W^-T G, H_xx += M^T M
                 ci = (k - 1) * npsd + c
@@ -84,10 +84,10 @@ def assemble(dims, prob, scal, fac, eps):
                         kr = K[t, r]
                         for j in range(nx):
                             M[t, j] += kr * Gc[r, j]
-                for t in range(nd):
+                for t in range(nd):  # whole rows (vectorised); the upper triangle is mirrored
                     for i in range(nx):
                         g = M[t, i]
-                        for j in range(i + 1):
+                        for j in range(nx):
                             Hk[k, nu + i, nu + j] += g * M[t, j]
                 for i in range(nx):
                     for j in range(i + 1, nx):
@@ -134,16 +134,17 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta, wk):
         for i in range(nx):
             for j in range(nx):
                 Pn[i, j] = Hk[k, nu + i, nu + j]
-        for l in range(nx):  # lower triangles of Re and of A^T P A only
+        # (whole rows, which vectorise; only the lower triangles are read)
+        for l in range(nx):
             for i in range(nu):
                 bli = B[l, i]
-                for j in range(i + 1):
+                for j in range(nu):
                     L[i, j] += bli * PB[l, j]
                 for j in range(nx):
                     Se[i, j] += bli * PA[l, j]
             for i in range(nx):
                 ali = A[l, i]
-                for j in range(i + 1):
+                for j in range(nx):
                     Pn[i, j] += ali * PA[l, j]
         # Cholesky Re = L L^T in place (lower), then Se <- L^-1 Se, Pn -= Se^T Se
         for j in range(nu):
@@ -176,7 +177,7 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta, wk):
         for l in range(nu):
             for i in range(nx):
                 sli = Se[l, i]
-                for j in range(i + 1):
+                for j in range(nx):
                     Pn[i, j] -= sli * Se[l, j]
         for i in range(nx):  # mirror the lower triangle: P stays exactly symmetric
             for j in range(i + 1, nx):
@@ -287,7 +288,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out, wk):
             if t == 0.0:
                 continue
             for a in range(ccnt[k, r]):
-                g[k, cidx[k, r, a]] += t * cval[k, r, a]
+                g[k, cidx[k, r, a] & NONNEG] += t * cval[k, r, a]
     for k in range(1, H + 1):  # g_x -= G^T H_s^-1 r = M^T (W^-T r)
         for c in range(npsd):
             ci = (k - 1) * npsd + c
@@ -310,7 +311,7 @@ def reduced_solve(dims, prob, scal, fac, rhs, out, wk):
         for r in range(nc):
             aw = 0.0
             for a in range(ccnt[k, r]):
-                aw += cval[k, r, a] * w[k, cidx[k, r, a]]
+                aw += cval[k, r, a] * w[k, cidx[k, r, a] & NONNEG]
             ih = k * nc + r
             out[oh + ih] = hinv[ih] * (aw - rhs[oh + ih])
             out[ol + ih] = hinv[(H + 1) * nc + ih] * (-aw - rhs[ol + ih])
@@ -362,7 +363,7 @@ def apply_A(dims, prob, w, out, alpha):
             ih = k * nc + r
             aw = 0.0
             for a in range(ccnt[k, r]):
-                aw += cval[k, r, a] * W[k, cidx[k, r, a]]
+                aw += cval[k, r, a] * W[k, cidx[k, r, a] & NONNEG]
             if act[ih]:
                 out[oh + ih] += alpha * aw
             if act[(H + 1) * nc + ih]:
@@ -409,7 +410,7 @@ def apply_At(dims, prob, z, out, alpha):
             if t == 0.0:
                 continue
             for a in range(ccnt[k, r]):
-                O[k, cidx[k, r, a]] += t * cval[k, r, a]
+                O[k, cidx[k, r, a] & NONNEG] += t * cval[k, r, a]
     for k in range(1, H + 1):
         for c in range(npsd):
             o = op + ((k - 1) * npsd + c) * nd
