@@ -244,6 +244,30 @@ def test_batching_and_threads_do_not_change_the_solutions():
     assert np.array_equal(one.x[0], ser.x[4])
 
 
+def test_sparse_dynamics_match_clarabel():
+    """Exact zeros in A and B (skipped by the factorisation), in a different pattern in each
+    problem of the batch, and A's last block the identity as for the positions of the MPC."""
+    p, xbar, ubar = random_ocp(batch=2, horizon=5, nx=6, nu=5, nc=8, seed=23)
+    rng = np.random.default_rng(5)
+    A, Bm = p.A.copy(), p.B.copy()
+    Bm[rng.random(Bm.shape) < 0.6] = 0.0
+    A[rng.random(A.shape) < 0.3] = 0.0
+    A[:, :, :3, 3:] = 0.0
+    A[:, :, 3:, 3:] = np.eye(3)
+    # the offsets that keep the interior trajectory (xbar, ubar) feasible
+    b = xbar[:, 1:] - np.einsum("bkij,bkj->bki", A, xbar[:, :-1])
+    b -= np.einsum("bkij,bkj->bki", Bm, ubar)
+    q = OCPProblem(**{**_fields(p), "A": A, "B": Bm, "b": b})
+    sol = solve_ocp(q)
+    for i in range(2):
+        ref = cvxpy_solve(q, i)
+        assert ref["status"] == "optimal" and sol.status[i] == "solved"
+        assert abs(sol.objective[i] - ref["objective"]) <= 1e-7 * max(1.0, abs(ref["objective"]))
+        assert np.abs(sol.x[i] - ref["x"]).max() < 3e-5
+        assert np.abs(sol.u[i] - ref["u"]).max() < 3e-5
+        _assert_kkt(q, sol, i)
+
+
 def test_kkt_solve_count_is_three_per_iteration_plus_the_start_and_refinement():
     """``kkt_solves`` counts Riccati solves: with refinement off exactly three per iteration
     (the constant right-hand side, predictor, corrector) and one at the start; with refinement

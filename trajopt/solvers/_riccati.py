@@ -138,12 +138,16 @@ def factor(dims, prob, fac, dyn_eps, dyn_delta, wk):
         for l in range(nx):
             for i in range(nu):
                 bli = B[l, i]
+                if bli == 0.0:  # B is sparse (the inputs act on few states)
+                    continue
                 for j in range(nu):
                     L[i, j] += bli * PB[l, j]
                 for j in range(nx):
                     Se[i, j] += bli * PA[l, j]
             for i in range(nx):
                 ali = A[l, i]
+                if ali == 0.0:
+                    continue
                 for j in range(nx):
                     Pn[i, j] += ali * PA[l, j]
         # Cholesky Re = L L^T in place (lower), then Se <- L^-1 Se, Pn -= Se^T Se
