@@ -280,6 +280,14 @@ def test_kkt_solve_count_is_three_per_iteration_plus_the_start_and_refinement():
     assert (on.kkt_solves >= 3 * on.iterations + 1).all()
 
 
+def test_sizes_beyond_the_kernels_index_mask_are_refused():
+    H = 70_000
+    p = OCPProblem(x0=[[1.0]], A=np.ones((1, H, 1, 1)), B=np.ones((1, H, 1, 1)),
+                   Q=np.ones((1, H + 1, 1, 1)), R=np.ones((1, H, 1, 1)))  # fmt: skip
+    with pytest.raises(InputError, match="horizon = 70000 exceeds"):
+        solve_ocp(p)
+
+
 def test_iteration_limit_is_not_solved():
     p, _, _ = random_ocp(batch=1, horizon=3, nx=3, nu=3, nc=4, seed=19)
     sol = solve_ocp(p, OCPSettings(max_iter=2))

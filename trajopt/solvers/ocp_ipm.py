@@ -47,7 +47,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from trajopt.errors import InputError
-from trajopt.solvers import _ipm
+from trajopt.solvers import _cones, _ipm
 
 Array = np.ndarray
 
@@ -425,6 +425,9 @@ def solve_ocp(
     settings = OCPSettings() if settings is None else settings
     dims, probs, shared = _stage_form(problem)
     H, nx, nu, nc, ncone, m, nd = dims
+    if max(dims) > _cones.NONNEG:
+        name = ("horizon", "nx", "nu", "nc", "ncone")[int(np.argmax(dims[:5]))]
+        raise InputError(f"{name} = {max(dims)} exceeds the solver's limit {_cones.NONNEG}")
     nb = problem.x0.shape[0]
     n = (H + 1) * (nu + nx)
     oc = (H + 1) * nx
