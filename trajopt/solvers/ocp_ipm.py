@@ -47,7 +47,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from trajopt.errors import InputError
-from trajopt.solvers import _ipm
+from trajopt.solvers import _cones, _ipm
 
 Array = np.ndarray
 
@@ -166,7 +166,8 @@ class OCPSolution:
     nx)`` (``y[:, 0]`` belongs to ``x_0 = x0``, so ``-y[:, 0]`` is the gradient of the optimal
     cost with respect to ``x0``), ``dual_hi``, ``dual_lo (B, H+1, nc)`` (zero at infinite
     bounds) and ``lmi_dual (B, H, ncone, nd)`` in svec form; ``lmi_slack`` is ``svec(LMI_k)``
-    at the solution.
+    at the solution. ``kkt_solves[b]`` counts the Riccati solves of the Newton systems (three
+    per iteration and one or two at the start, plus the iterative refinement steps).
     """
 
     status: tuple[str, ...]
@@ -184,6 +185,7 @@ class OCPSolution:
     gap_abs: Array
     gap_rel: Array
     solve_time: float
+    kkt_solves: Array
 
     @property
     def solved(self) -> Array:
@@ -423,6 +425,9 @@ def solve_ocp(
     settings = OCPSettings() if settings is None else settings
     dims, probs, shared = _stage_form(problem)
     H, nx, nu, nc, ncone, m, nd = dims
+    if max(dims) > _cones.NONNEG:
+        name = ("horizon", "nx", "nu", "nc", "ncone")[int(np.argmax(dims[:5]))]
+        raise InputError(f"{name} = {max(dims)} exceeds the solver's limit {_cones.NONNEG}")
     nb = problem.x0.shape[0]
     n = (H + 1) * (nu + nx)
     oc = (H + 1) * nx
@@ -475,6 +480,7 @@ def solve_ocp(
         gap_abs=INFO[:, 5].copy(),
         gap_rel=INFO[:, 6].copy(),
         solve_time=elapsed,
+        kkt_solves=INFO[:, 10].astype(int),
     )
 
 
