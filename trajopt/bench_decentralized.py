@@ -51,7 +51,7 @@ TARGETS = {
 LEVELS = {
     "full": {
         "agents": (7, 30, 100, 300, 1000), "steps": 3, "states": 12, "budget_s": 900.0,
-        "convergence": ((7, 3, 300), (30, 3, 400), (100, 3, 400)),
+        "convergence": ((7, 3, 300), (30, 3, 600), (100, 3, 1500)),
     },
     "quick": {
         "agents": (7, 30, 100, 300), "steps": 2, "states": 6, "budget_s": 300.0,
@@ -180,18 +180,24 @@ def scaling_case(n: int, horizon: int, steps: int, seed: int = 0, **options: Any
 def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options: Any) -> dict:
     """Steps to bearing error :data:`CONVERGED` of the centralized fast ConvexMPC and of
     :class:`DecentralizedMPC` (``options``) at the same horizon, on ``paper_rigid(0)`` (``n =
-    7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached),
+    7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached); the
+    centralized one guards the same pairs as the agents beyond 20 agents (``guard=
+    "reachable"``),
     with the simulator's ``stop_reason`` and the steps it ran (a run can stop before the
     budget: a collision, a nonfinite state)."""
     from trajopt import scenario as S
     from trajopt.controllers.convex import ConvexMPC
     from trajopt.controllers.decentralized import DecentralizedMPC
+    from trajopt.formation import ALL_PAIRS_MAX_AGENTS
     from trajopt.simulate import simulate
 
     sc = S.paper_rigid(0) if n == 7 else sparse_rigid(n, seed)[0]
     out: dict[str, Any] = {"agents": n, "horizon": horizon, "budget": budget, "scenario": sc.name}
+    # beyond (H)'s all-pairs size the centralized MPC guards the pairs the agents guard
+    guard = "reachable" if n > ALL_PAIRS_MAX_AGENTS else "horizon"
+    out["central_guard"] = guard
     for key, ctrl in (
-        ("central", ConvexMPC(horizon=horizon)),
+        ("central", ConvexMPC(horizon=horizon, guard=guard)),
         ("decentralized", DecentralizedMPC(horizon=horizon, **options)),
     ):
         t0 = time.perf_counter()
