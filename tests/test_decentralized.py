@@ -385,35 +385,24 @@ def test_closed_loop_contract_small_teams(make):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "n",
-    [
-        30,
-        pytest.param(
-            100,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="contract missed (issue 14): measured 2026-12-17 with the Clarabel "
-                "agents, neither ConvexMPC nor DecentralizedMPC reached 1e-6 within 400 steps "
-                "(DecentralizedMPC's bearing error 6.1 at 400)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("n", [30, 100])
 def test_closed_loop_contract_sparse_teams(n):
-    """sparse_rigid(n, 0) at H = 3: bearing error 1e-6 within twice ConvexMPC's steps (within
-    the 400-step budget where ConvexMPC does not reach it), no pair ever closer than 0.95 of its
-    radius. Measured: 30 agents pass (450 s); 100 agents miss it (38 min)."""
+    """sparse_rigid(n, 0) at H = 3: bearing error 1e-6 within twice the steps of ConvexMPC
+    guarding the same pairs (``guard="reachable"``: every pair that can come within its radius,
+    measured or not, as the agents guard them), no pair ever closer than 0.95 of its radius.
+    Measured at 100 agents: ConvexMPC 416 steps, the default (3 sweeps, ``gamma = 1.6``) 593;
+    two plain sweeps stall on a plateau (bearing error 0.39 after 600 steps); about 45 minutes
+    in all on this machine, most of it ConvexMPC."""
     sc, _ = S.sparse_rigid(n, seed=0)
-    budget = 400
-    ref = simulate(sc, ConvexMPC(horizon=3), steps=budget, stop_tol=1e-6)
+    ref = simulate(sc, ConvexMPC(horizon=3, guard="reachable"), steps=1500, stop_tol=1e-6)
     n_ref = ref.steps_to(1e-6)
+    assert n_ref is not None, ref.final_error
     c = DecentralizedMPC(horizon=3)
-    tr = simulate(sc, c, steps=budget if n_ref is None else 2 * n_ref, stop_tol=1e-6)
+    tr = simulate(sc, c, steps=2 * n_ref, stop_tol=1e-6)
     n_dec = tr.steps_to(1e-6)
-    assert n_dec is not None, (n_ref, tr.final_error)
-    assert n_ref is None or n_dec <= 2 * n_ref, (n_ref, n_dec)
+    assert n_dec is not None and n_dec <= 2 * n_ref, (n_ref, n_dec, tr.final_error)
     assert _separation_ratio(tr, c) >= 0.95
+    assert all(sum(i["agent_statuses"].values()) >= sc.n for i in tr.info)
 
 
 # --------------------------------------------------------------------------- API

@@ -149,8 +149,9 @@ class DecentralizedMPC:
     coordination : {"gauss-seidel", "jacobi"}
         Gauss-Seidel over colour classes of the coupling graph (the agents of one colour at
         once, then the next colour: one round per colour) or damped Jacobi (all agents at once,
-        one round per sweep). Over-relaxed Gauss-Seidel with 2 sweeps is the default (two
-        solves per agent and step; ``docs/formulation.md`` section 14 has the measurements).
+        one round per sweep). Over-relaxed Gauss-Seidel with 3 sweeps is the default (three
+        solves per agent and step: two left 100 agents at 2.0x the centralized steps,
+        ``docs/formulation.md`` section 14 has the measurements).
     damping : float, optional
         The step ``gamma`` of ``x_i <- x_i + gamma (x_i* - x_i)``: 1/2 for Jacobi (the largest
         with a descent guarantee for pairwise coupling; at most 1), :data:`GS_RELAXATION` for
@@ -235,7 +236,7 @@ class DecentralizedMPC:
     def __init__(
         self,
         horizon: int = 10,
-        sweeps: int = 2,
+        sweeps: int = 3,
         coordination: str = "gauss-seidel",
         damping: float | None = None,
         bearing_model: str = "coupled",
