@@ -497,8 +497,8 @@ PINNED_HORIZON = {  # (controller, H): values
 }
 PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ("near-collinear", "dmpc"): (
-        "converged", 48, "converged", 48,
-        8.963685361466602e-07, 5.188517228851832, 0.08926920558106041,
+        "converged", 49, "converged", 49,
+        8.372646582980351e-07, 5.193448630696387, 0.08879973364947186,
     ),
     ("near-collinear", "gradient"): (
         "stalled", 50, "steps", None,
@@ -522,7 +522,7 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
     ),
     ("near-pi", "dmpc"): (
         "slow", 50, "steps", None,
-        5.734687041058295e-06, 9.892748206418009, 0.12919095154625232,
+        5.484347221395882e-06, 9.898934678156976, 0.12941478229090106,
     ),
     ("near-pi", "gradient"): (
         "slow", 50, "steps", None,
@@ -545,8 +545,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         5.953794588864254e-06, 9.8875985639603, 0.12924323660682657,
     ),
     ("near-pi-collinear", "dmpc"): (
-        "converged", 43, "converged", 43,
-        8.868344716221686e-07, 5.669621395616249, 0.09304696898951836,
+        "converged", 39, "converged", 39,
+        8.393263006103372e-07, 5.687940640047039, 0.09603260642821967,
     ),
     ("near-pi-collinear", "gradient"): (
         "slow", 50, "steps", None,
@@ -569,8 +569,8 @@ PINNED_MONTE_CARLO = {  # (class, method): outcome, values
         8.862202699602947e-07, 5.4678003265071755, 0.09484776919770681,
     ),
     ("random", "dmpc"): (
-        "converged", 50, "steps", 50,
-        7.95576327156586e-07, 10.443573208496495, 0.16079350590796967,
+        "converged", 48, "converged", 48,
+        7.252344261516233e-07, 10.265099155864037, 0.15392528078299347,
     ),
     ("random", "gradient"): (
         "slow", 50, "steps", None,

@@ -72,9 +72,10 @@ def reachable_pairs(
 
     Examples
     --------
-    Two agents 1 apart, one 10 away, nominal at rest:
+    Two agents 0.8 apart, one 10 away, nominal at rest (the reach is ``0.3 + 0.2 sqrt3 + 0.2
+    sqrt3 = 0.99``):
 
-    >>> p = np.array([[0.0, 0, 0], [1.0, 0, 0], [10.0, 0, 0]])
+    >>> p = np.array([[0.0, 0, 0], [0.8, 0, 0], [10.0, 0, 0]])
     >>> reachable_pairs(np.stack([p] * 3), np.full(3, 0.1), p, 0.3, 0.1, 1.0).tolist()
     [[0, 1]]
     """
