@@ -388,11 +388,15 @@ class ConvexMPC:
         (with the pairs reachable under twice the trust boxes, so that a rebuild lasts)."""
         s, prog, problem = self.scenario, self.program, self.horizon_problem
         assert s is not None and prog is not None and problem is not None
-        need = self._reachable(s, problem, P, state.positions)
+        # the re-linearised nominals of SCP iterations 2.. lie within the earlier trust boxes:
+        # widen by the iteration count (a measured margin, not a proof: the exact rollout
+        # differs from the linear model at second order)
+        k = float(self.scp_iterations)
+        need = self._reachable(s, problem, P, state.positions, widen=k)
         have = {tuple(p) for p in np.asarray(prog.spec.pairs).tolist()}
         if all(tuple(p) in have for p in need.tolist()):
             return
-        wide = self._reachable(s, problem, P, state.positions, widen=2.0)
+        wide = self._reachable(s, problem, P, state.positions, widen=2.0 * k)
         spec = self.spec(s, problem, wide)
         self.program = make_backend(self.backend, spec)
         self._key = spec.key()

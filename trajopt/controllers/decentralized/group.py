@@ -9,7 +9,8 @@ worker) and does, for each owned agent, exactly what that agent would do on its 
 2. :meth:`AgentGroup.setup`: from its neighbours' broadcasts (nominal, trust radius) build its
    step program (:func:`~.program.stage_programs`; the neighbours' plans enter as data);
 3. :meth:`AgentGroup.sweep`: with the neighbours' latest iterates held, solve its program and
-   move its iterate toward the solution, ``x_i <- x_i + gamma (x_i* - x_i)``;
+   move its iterate toward (or, over-relaxed, past) the solution, ``x_i <- x_i + gamma (x_i* -
+   x_i)``;
 4. :meth:`AgentGroup.finish`: apply the first input of its final iterate and keep the plan
    (the shifted plan when no solve of the step succeeded).
 
@@ -318,7 +319,7 @@ class AgentGroup:
     def sweep(
         self, halo_p: Array, halo_X: Array, select: Array | None = None, gamma: float = 0.5
     ) -> dict[str, Array]:
-        """One Jacobi (or, with ``select`` a colour class and ``gamma = 1``, Gauss-Seidel) update
+        """One Jacobi (or, with ``select`` a colour class and ``gamma >= 1``, Gauss-Seidel) update
         of the owned agents ``select`` (rows; all by default) with the halo's latest iterates
         ``halo_p (H, n_h, 3)``, ``halo_X (H, n_h, 3, 3)`` held; returns the boundary agents'
         new iterates.
@@ -357,8 +358,7 @@ class AgentGroup:
             if attempt == MAX_ACTIVATIONS:  # kept, but its plan breaks a row it never had
                 self._unresolved.update(self.owned[rows[again]].tolist())
                 break
-            self._activate(rows[again], viol[viol.any(axis=1)])
-            self._hold(p_it, X_it, rows[again])
+            self._activate(rows[again], viol[viol.any(axis=1)], p_it, X_it)
             todo = again
         upd = rows[good]
         if self._u.shape[-1] != us.shape[-1]:
@@ -389,6 +389,7 @@ class AgentGroup:
             down = np.where(drow < -1e-14, (lo - row) / drow, np.inf)
         lim = np.minimum(np.nan_to_num(up, nan=np.inf), np.nan_to_num(down, nan=np.inf))
         best = np.clip(lim.min(axis=(1, 2)), 0.0, t)
+        best[np.isin(self.owned[rows], list(self._unresolved))] = 0.0  # kept while breaking a row
         if c["used"].shape[1]:  # candidate rows, in the program or not: gap(t) >= r_ij
             pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3)
             dirs = c["dirs"][rows]
@@ -397,7 +398,8 @@ class AgentGroup:
             r = c["radius"][rows][..., None]
             with np.errstate(divide="ignore", invalid="ignore"):
                 tg = np.where(dgap < -1e-14, (r - gap) / dgap, np.inf)
-            tg = np.where(c["used"][rows][..., None] & (gap >= r), tg, np.inf)
+            tol = 1e-7 * np.maximum(1.0, r)  # the tolerance of :meth:`_violated`
+            tg = np.where(c["used"][rows][..., None] & (gap >= r - tol), tg, np.inf)
             best = np.minimum(best, np.clip(tg.min(axis=(1, 2), initial=np.inf), 0.0, t))
         return best
 
@@ -414,10 +416,11 @@ class AgentGroup:
         self._batches += [int(b) for b in sol.batch]
         self._solve_time += float(np.sum(sol.solve_time))
 
-    def _activate(self, rows: Array, mask: Array) -> None:
+    def _activate(self, rows: Array, mask: Array, p_it: Array, X_it: Array) -> None:
         """Put the candidates ``mask (len(rows), q)`` into the programs of the agents ``rows``
-        (growing every program's slot capacity if needed; the iterates' slacks are re-derived
-        for the new slot order)."""
+        (growing every program's slot capacity if needed), refresh their data with the held
+        iterates ``p_it``, ``X_it`` and re-derive the iterates' slacks for the new slot order
+        from the refreshed bounds."""
         self._active[rows] |= mask
         self._activations += int(mask.sum())
         need = int(self._active[rows].sum(axis=1).max(initial=0))
@@ -429,6 +432,7 @@ class AgentGroup:
             self._u = np.pad(self._u, [(0, 0), (0, 0), (0, pad)])
         else:
             self._compact(rows)
+        self._hold(p_it, X_it, rows)
         self._u[rows] = least_slacks(_rows_of(self._prog, rows), self._x[rows], self._u[rows])
 
     # ------------------------------------------------------------------ phase 4

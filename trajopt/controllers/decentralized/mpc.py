@@ -50,9 +50,8 @@ from trajopt.simulate import State
 Array = np.ndarray
 
 COORDINATIONS = ("jacobi", "gauss-seidel")
-#: Gauss-Seidel's default over-relaxation: on sparse_rigid(100, 0) at H = 3 it turned a plateau
-#: of plain block coordinate descent into convergence at no extra solves, and it is neutral on
-#: 7-agent teams (docs/formulation.md 14.4).
+#: Gauss-Seidel's default over-relaxation: it speeds up the slow collective modes of large teams
+#: at no extra solves (docs/formulation.md 14.4 has the measurements).
 GS_RELAXATION = 1.6
 SQRT3 = float(np.sqrt(3.0))
 #: Agent-solve statuses from best to worst: a step's status is the worst word of its solves
@@ -214,8 +213,8 @@ class DecentralizedMPC:
     whose rows can bind), ``separation_radius`` (the step's ``r(x)``), ``pair_rows_in_programs``
     (agent-pair slots the programs held at the end, two per pair in both programs),
     ``pair_activations`` (slots added after a violation), ``unresolved_agents`` (agents whose
-    kept answer still violates a guarded pair's row after the last re-solve,
-    :data:`~.group.MAX_ACTIVATIONS`), ``wall_time``, ``cpu_time`` (this
+    kept answer still violated a guarded pair's row after the last re-solve,
+    :data:`~.group.MAX_ACTIVATIONS`, in some round of the step), ``wall_time``, ``cpu_time`` (this
     process's CPU time of the step, every thread: on a shared machine it measures the work where
     the wall time measures the load).
 
