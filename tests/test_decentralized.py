@@ -388,11 +388,12 @@ def test_closed_loop_contract_small_teams(make):
 @pytest.mark.parametrize("n", [30, 100])
 def test_closed_loop_contract_sparse_teams(n):
     """sparse_rigid(n, 0) at H = 3: bearing error 1e-6 within twice the steps of ConvexMPC
-    guarding the same pairs (``guard="reachable"``: every pair that can come within its radius,
-    measured or not, as the agents guard them), no pair ever closer than 0.95 of its radius.
+    under the agents' guarding rule (``guard="reachable"``: every pair that can come within its
+    radius, measured or not; both programs are those with every pair guarded), no pair ever
+    closer than 0.95 of its radius.
     Measured at 100 agents: ConvexMPC 416 steps, the default (3 sweeps, ``gamma = 1.6``) 593;
-    two plain sweeps stall on a plateau (bearing error 0.39 after 600 steps); about 45 minutes
-    in all on this machine, most of it ConvexMPC."""
+    two plain sweeps stall on a plateau (bearing error 0.39 after 600 steps); 23 minutes on a
+    shared 2-core machine, most of it ConvexMPC."""
     sc, _ = S.sparse_rigid(n, seed=0)
     ref = simulate(sc, ConvexMPC(horizon=3, guard="reachable"), steps=1500, stop_tol=1e-6)
     n_ref = ref.steps_to(1e-6)

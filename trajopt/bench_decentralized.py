@@ -181,8 +181,7 @@ def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options
     """Steps to bearing error :data:`CONVERGED` of the centralized fast ConvexMPC and of
     :class:`DecentralizedMPC` (``options``) at the same horizon, on ``paper_rigid(0)`` (``n =
     7``) or ``sparse_rigid(n, seed)``, each within ``budget`` steps (``None``: not reached); the
-    centralized one guards the same pairs as the agents beyond 20 agents (``guard=
-    "reachable"``),
+    centralized one guards by the agents' rule beyond 20 agents (``guard="reachable"``),
     with the simulator's ``stop_reason`` and the steps it ran (a run can stop before the
     budget: a collision, a nonfinite state)."""
     from trajopt import scenario as S
@@ -193,7 +192,7 @@ def convergence_case(n: int, horizon: int, budget: int, seed: int = 0, **options
 
     sc = S.paper_rigid(0) if n == 7 else sparse_rigid(n, seed)[0]
     out: dict[str, Any] = {"agents": n, "horizon": horizon, "budget": budget, "scenario": sc.name}
-    # beyond (H)'s all-pairs size the centralized MPC guards the pairs the agents guard
+    # beyond (H)'s all-pairs size the centralized MPC guards by the agents' rule
     guard = "reachable" if n > ALL_PAIRS_MAX_AGENTS else "horizon"
     out["central_guard"] = guard
     for key, ctrl in (
