@@ -198,15 +198,16 @@ def test_scaled_scenario_keeps_the_same_rule():
 @pytest.mark.parametrize("seed", range(4))
 def test_reachable_pairs_leave_out_only_pairs_whose_rows_cannot_bind(seed):
     """Every pair left out stays farther than ``r`` apart at every stage 1..H for any positions
-    in the two trust boxes (the nearest points of two boxes, checked by brute force over all
-    pairs) when the nominal moves at most ``eps sqrt3 v_max`` per step; and the k-d tree
-    candidates miss no pair of the all-pairs rule."""
+    in the two trust boxes, and its separation row (along the nominal direction of the stage
+    before) holds at the boxes' worst corner, when the nominal moves at full speed along box
+    diagonals (brute force over all pairs; dropping the rule's step term breaks the row check);
+    and the k-d tree candidates miss no pair of the all-pairs rule."""
     rng = np.random.default_rng(seed)
     n, H, eps, v_max, r = 40, 5, 0.1, 1.0, 0.3
     P = np.empty((H + 1, n, 3))
     P[0] = 4.0 * rng.random((n, 3))
-    for k in range(H):
-        P[k + 1] = P[k] + eps * v_max * rng.uniform(-1.0, 1.0, (n, 3))
+    for k in range(H):  # full speed along box diagonals: the nominal's largest moves
+        P[k + 1] = P[k] + eps * v_max * rng.choice([-1.0, 1.0], (n, 3))
     rho = 0.2 * rng.random(n)
     got = {tuple(p) for p in reachable_pairs(P, rho, P[0], r, eps, v_max).tolist()}
     sqrt3 = np.sqrt(3.0)
@@ -219,6 +220,12 @@ def test_reachable_pairs_leave_out_only_pairs_whose_rows_cannot_bind(seed):
     left_out = ~rule
     assert left_out.any() and (closest[:, left_out] >= r).all()
     assert 0 < len(got) < len(iu[0])
+    # the rows themselves: at stage k the row is g'(p_i - p_j) >= r along the nominal direction
+    # g of stage k - 1; its least value over the two boxes is g'(P_i - P_j) - |g|_1 (rho_i + rho_j)
+    diff = P[:, iu[0]] - P[:, iu[1]]
+    g = diff[:-1] / np.linalg.norm(diff[:-1], axis=-1, keepdims=True)
+    least = np.einsum("kqa,kqa->kq", g, diff[1:]) - np.abs(g).sum(-1) * (rho[iu[0]] + rho[iu[1]])
+    assert (least[:, left_out] >= r).all()
 
 
 def test_reachable_guard_drops_only_redundant_rows():
