@@ -365,10 +365,8 @@ class ConvexMPC:
         self._plan_v = None
         self._plan_w = None
 
-    def _trust(self, positions: Array) -> Array:
-        """The position trust radius of every stage ``(H,)``."""
-        s = self.scenario
-        assert s is not None
+    def _trust(self, s: Scenario, positions: Array) -> Array:
+        """The position trust radius of every stage ``(H,)`` on scenario ``s``."""
         _, d_now = relative_directions(positions, s.edges)
         growth = 1.0 + self.trust_growth * np.arange(self.horizon)
         return self.trust_radius * float(d_now.min()) * growth
@@ -378,8 +376,7 @@ class ConvexMPC:
     ) -> Array:
         """The pairs whose rows can bind with nominal ``P (H+1, n, 3)`` at ``positions`` (trust
         boxes ``widen`` times the program's)."""
-        self.scenario = s
-        rho = np.full(s.n, widen * float(self._trust(positions)[-1]))
+        rho = np.full(s.n, widen * float(self._trust(s, positions)[-1]))
         r = problem.radius(positions) if problem.separated else 0.0
         return reachable_pairs(P, rho, positions, r, float(s.step), float(s.v_max))
 
@@ -429,7 +426,7 @@ class ConvexMPC:
             P,
             R,
             vbar,
-            rho=self._trust(state.positions),
+            rho=self._trust(s, state.positions),
             dsafe=problem.radii(state.positions, prog.spec.pairs),
             terminal_matrix=problem.terminal_weight,
         )

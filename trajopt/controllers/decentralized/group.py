@@ -35,6 +35,7 @@ from trajopt.controllers.decentralized.program import (
     bearing_terms,
     from_stage,
     least_slacks,
+    row_values,
     set_slots,
     set_sweep_data,
     stage_programs,
@@ -289,8 +290,7 @@ class AgentGroup:
         """``(len(rows), q)`` mask of the candidate rows not in the programs that the
         solutions ``x (b, H+1, 12)`` of the agents ``rows`` violate (partners held)."""
         c = self._cand
-        pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3): partner at stage k + 1
-        gap = np.einsum("bqka,bqka->bqk", c["dirs"][rows], x[:, None, 1:, 9:] - pj)
+        gap = self._gaps(rows, x, p_it)
         r = c["radius"][rows]
         tol = 1e-7 * np.maximum(1.0, r)
         return c["used"][rows] & ~self._active[rows] & ((gap.min(axis=-1) - r) < -tol)
@@ -372,6 +372,16 @@ class AgentGroup:
         self._ok[upd] = True
         return self.iterates(self._boundary)
 
+    def _gaps(self, rows: Array, x: Array, p_it: Array | None) -> Array:
+        """``(len(rows), q, H)``: each candidate row's ``g'(p_i - p_j)`` at the stage points
+        ``x (b, H+1, 12)`` of the agents ``rows``, partners held at ``p_it`` (``None``: the
+        partners' part left out, for a direction ``x``)."""
+        c = self._cand
+        own = x[:, None, 1:, 9:]
+        if p_it is not None:
+            own = own - np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # partner at stage k + 1
+        return np.einsum("bqka,bqka->bqk", c["dirs"][rows], own)
+
     def _extrapolation(self, rows: Array, xs: Array, us: Array, p_it: Array, t: float) -> Array:
         """The largest ``t_i <= t`` per agent ``rows`` such that ``x_i* + t_i (x_i* - x_i)``
         meets every linear row of its program and every candidate separation row (partners
@@ -379,10 +389,7 @@ class AgentGroup:
         prog, c = self._prog, self._cand
         dx, du = xs - self._x[rows], us - self._u[rows]
         C, D = prog.C[rows], prog.D[rows]
-        row = np.einsum("bkij,bkj->bki", C, xs)
-        row[:, :-1] += np.einsum("bkij,bkj->bki", D, us)
-        drow = np.einsum("bkij,bkj->bki", C, dx)
-        drow[:, :-1] += np.einsum("bkij,bkj->bki", D, du)
+        row, drow = row_values(C, D, xs, us), row_values(C, D, dx, du)
         lo, hi = prog.lo[rows], prog.hi[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
             up = np.where(drow > 1e-14, (hi - row) / drow, np.inf)
@@ -391,10 +398,7 @@ class AgentGroup:
         best = np.clip(lim.min(axis=(1, 2)), 0.0, t)
         best[np.isin(self.owned[rows], list(self._unresolved))] = 0.0  # kept while breaking a row
         if c["used"].shape[1]:  # candidate rows, in the program or not: gap(t) >= r_ij
-            pj = np.swapaxes(p_it, 0, 1)[c["part"][rows]]  # (b, q, H, 3)
-            dirs = c["dirs"][rows]
-            gap = np.einsum("bqka,bqka->bqk", dirs, xs[:, None, 1:, 9:] - pj)
-            dgap = np.einsum("bqka,bqka->bqk", dirs, dx[:, None, 1:, 9:])
+            gap, dgap = self._gaps(rows, xs, p_it), self._gaps(rows, dx, None)
             r = c["radius"][rows][..., None]
             with np.errstate(divide="ignore", invalid="ignore"):
                 tg = np.where(dgap < -1e-14, (r - gap) / dgap, np.inf)

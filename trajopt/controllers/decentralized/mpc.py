@@ -53,7 +53,6 @@ COORDINATIONS = ("jacobi", "gauss-seidel")
 #: Gauss-Seidel's default over-relaxation: it speeds up the slow collective modes of large teams
 #: at no extra solves (docs/formulation.md 14.4 has the measurements).
 GS_RELAXATION = 1.6
-SQRT3 = float(np.sqrt(3.0))
 #: Agent-solve statuses from best to worst: a step's status is the worst word of its solves
 #: (a failure ranks above an inaccurate optimum; a word not listed ranks worst).
 SEVERITY = (

@@ -605,6 +605,14 @@ def stage_objective(prog: StagePrograms, x: Array, u: Array) -> Array:
     )
 
 
+def row_values(C: Array, D: Array, x: Array, u: Array) -> Array:
+    """The stage rows ``C_k x_k + D_k u_k`` ``(B, H+1, nc)`` of stage points ``x (B, H+1, 12)``,
+    ``u (B, H, nu)`` (``C (B, H+1, nc, 12)``, ``D (B, H, nc, nu)``; stage H has no input)."""
+    row = np.einsum("bkij,bkj->bki", C, x)
+    row[:, :-1] += np.einsum("bkij,bkj->bki", D, u)
+    return row
+
+
 def stage_violations(prog: StagePrograms, x: Array, u: Array) -> dict[str, Array]:
     """Largest violation per program of the dynamics, the rows and the LMIs (``(B,)`` each)."""
     dyn = (
@@ -613,8 +621,7 @@ def stage_violations(prog: StagePrograms, x: Array, u: Array) -> dict[str, Array
         - np.einsum("bkij,bkj->bki", prog.B, u)
         - prog.b
     )
-    row = np.einsum("bkij,bkj->bki", prog.C, x)
-    row[:, :-1] += np.einsum("bkij,bkj->bki", prog.D, u)
+    row = row_values(prog.C, prog.D, x, u)
     with np.errstate(invalid="ignore"):
         rv = np.maximum(np.nan_to_num(prog.lo - row, nan=0.0, neginf=0.0), 0.0)
         rv = np.maximum(rv, np.maximum(np.nan_to_num(row - prog.hi, nan=0.0, neginf=0.0), 0.0))
@@ -650,6 +657,7 @@ __all__ = [
     "left_mul",
     "sep_row",
     "set_slots",
+    "row_values",
     "set_sweep_data",
     "stage_objective",
     "stage_programs",
